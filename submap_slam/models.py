@@ -1,0 +1,288 @@
+"""Motion models and the range-bearing observation model, with their Jacobians.
+
+Conventions: a pose is ``[x, y, θ]`` (m, m, rad) in the frame the filter estimates in;
+``Q`` is always the covariance of the control noise, ``R`` of the measurement noise.
+A motion model maps ``(pose, u, dt)`` to the next pose and gives ``G = ∂f/∂pose`` (3×3)
+and ``V = ∂f/∂u`` (3×q), so the propagated pose covariance is ``G P Gᵀ + V Q Vᵀ``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import wrap_angle
+
+__all__ = [
+    "MotionModel",
+    "UnicycleModel",
+    "CarModel",
+    "OdometryModel",
+    "RangeBearingSensor",
+]
+
+
+def _require_positive(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{owner}.{name} must be a positive finite number, got {value!r}")
+
+
+def _require_nonnegative(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{owner}.{name} must be a non-negative finite number, got {value!r}")
+
+
+class MotionModel:
+    """Interface of a motion model; ``control_dim`` is ``q``."""
+
+    control_dim: int
+    control_names: tuple[str, ...]
+
+    def predict(self, pose: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """Next pose ``(3,)`` from ``pose (3,)``, control ``u (q,)`` over ``dt`` seconds."""
+        raise NotImplementedError
+
+    def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(G (3, 3), V (3, q))`` at the linearisation point."""
+        raise NotImplementedError
+
+    def noise_cov(self, u: np.ndarray, dt: float) -> np.ndarray:
+        """``Q (q, q)``: covariance of the control noise for one step."""
+        raise NotImplementedError
+
+
+def _sinc_half(a: float) -> tuple[float, float]:
+    """``s(a) = sin(a/2)/(a/2)`` and ``ds/da``, accurate through ``a → 0``."""
+    b = 0.5 * a
+    if abs(b) < 1e-4:
+        return 1.0 - b * b / 6.0, 0.5 * (-b / 3.0 + b**3 / 30.0)
+    s = math.sin(b) / b
+    return s, 0.5 * (b * math.cos(b) - math.sin(b)) / (b * b)
+
+
+@dataclass(frozen=True)
+class UnicycleModel(MotionModel):
+    """Velocity model ``u = [v, ω]`` (m/s, rad/s) integrated exactly along the arc.
+
+    ``x⁺ = x + v·dt·s(ω·dt)·cos(θ + ω·dt/2)`` (and ``sin`` for ``y``), ``θ⁺ = θ + ω·dt``,
+    with ``s(a) = sin(a/2)/(a/2)``: the exact circular arc, smooth through ``ω → 0``.
+
+    Attributes:
+        sigma_v: m/s, standard deviation of the measured speed.
+        sigma_omega: rad/s, standard deviation of the measured turn rate.
+    """
+
+    sigma_v: float = 0.1
+    sigma_omega: float = math.radians(2.0)
+    control_dim: int = field(default=2, init=False)
+    control_names: tuple[str, ...] = field(default=("v", "omega"), init=False)
+
+    def __post_init__(self) -> None:
+        _require_nonnegative("UnicycleModel", sigma_v=self.sigma_v, sigma_omega=self.sigma_omega)
+
+    def predict(self, pose, u, dt):
+        x, y, theta = pose
+        d, a = u[0] * dt, u[1] * dt
+        s, _ = _sinc_half(a)
+        c = theta + 0.5 * a
+        return np.array([x + d * s * math.cos(c), y + d * s * math.sin(c), wrap_angle(theta + a)])
+
+    def jacobians(self, pose, u, dt):
+        theta = pose[2]
+        d, a = u[0] * dt, u[1] * dt
+        s, ds = _sinc_half(a)
+        c = theta + 0.5 * a
+        cc, sc = math.cos(c), math.sin(c)
+        G = np.array([[1.0, 0.0, -d * s * sc], [0.0, 1.0, d * s * cc], [0.0, 0.0, 1.0]])
+        dx_da = d * (-0.5 * sc * s + cc * ds)
+        dy_da = d * (0.5 * cc * s + sc * ds)
+        V = np.array([[dt * s * cc, dt * dx_da], [dt * s * sc, dt * dy_da], [0.0, dt]])
+        return G, V
+
+    def noise_cov(self, u, dt):
+        return np.diag([self.sigma_v**2, self.sigma_omega**2])
+
+
+@dataclass(frozen=True)
+class CarModel(MotionModel):
+    """The kinematic car of the classic EKF-SLAM toolbox: ``u = [V, γ]`` (m/s, steering rad).
+
+    ``x⁺ = x + V·dt·cos(θ + γ)``, ``y⁺ = y + V·dt·sin(θ + γ)``, ``θ⁺ = θ + V·dt·sin(γ)/L``.
+    The pose is the front axle's reference point as in the toolbox; no sensor offset.
+
+    Attributes:
+        wheelbase: m, ``L``.
+        sigma_v: m/s, standard deviation of the measured speed.
+        sigma_steer: rad, standard deviation of the measured steering angle.
+    """
+
+    wheelbase: float = 4.0
+    sigma_v: float = 0.3
+    sigma_steer: float = math.radians(3.0)
+    control_dim: int = field(default=2, init=False)
+    control_names: tuple[str, ...] = field(default=("v", "steer"), init=False)
+
+    def __post_init__(self) -> None:
+        _require_positive("CarModel", wheelbase=self.wheelbase)
+        _require_nonnegative("CarModel", sigma_v=self.sigma_v, sigma_steer=self.sigma_steer)
+
+    def predict(self, pose, u, dt):
+        x, y, theta = pose
+        v, g = u
+        return np.array(
+            [
+                x + v * dt * math.cos(theta + g),
+                y + v * dt * math.sin(theta + g),
+                wrap_angle(theta + v * dt * math.sin(g) / self.wheelbase),
+            ]
+        )
+
+    def jacobians(self, pose, u, dt):
+        theta = pose[2]
+        v, g = u
+        c, s = math.cos(theta + g), math.sin(theta + g)
+        G = np.array([[1.0, 0.0, -v * dt * s], [0.0, 1.0, v * dt * c], [0.0, 0.0, 1.0]])
+        L = self.wheelbase
+        V = np.array(
+            [
+                [dt * c, -v * dt * s],
+                [dt * s, v * dt * c],
+                [dt * math.sin(g) / L, v * dt * math.cos(g) / L],
+            ]
+        )
+        return G, V
+
+    def noise_cov(self, u, dt):
+        return np.diag([self.sigma_v**2, self.sigma_steer**2])
+
+
+@dataclass(frozen=True)
+class OdometryModel(MotionModel):
+    """Relative-pose odometry ``u = [dx, dy, dθ]`` in the body frame: ``pose⁺ = pose ⊕ u``.
+
+    Attributes:
+        default_cov: ``(3, 3)`` covariance of ``u`` used when a step carries none.
+    """
+
+    default_cov: np.ndarray = field(default_factory=lambda: np.diag([0.05**2, 0.05**2, 0.01**2]))
+    control_dim: int = field(default=3, init=False)
+    control_names: tuple[str, ...] = field(default=("dx", "dy", "dtheta"), init=False)
+
+    def __post_init__(self) -> None:
+        cov = np.asarray(self.default_cov, dtype=float)
+        if cov.shape != (3, 3) or not np.allclose(cov, cov.T) or np.linalg.eigvalsh(cov).min() < 0:
+            raise ValueError("OdometryModel.default_cov must be a symmetric positive semi-definite 3×3 matrix")
+
+    def predict(self, pose, u, dt):
+        x, y, theta = pose
+        c, s = math.cos(theta), math.sin(theta)
+        return np.array([x + c * u[0] - s * u[1], y + s * u[0] + c * u[1], wrap_angle(theta + u[2])])
+
+    def jacobians(self, pose, u, dt):
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        G = np.array([[1.0, 0.0, -s * u[0] - c * u[1]], [0.0, 1.0, c * u[0] - s * u[1]], [0.0, 0.0, 1.0]])
+        V = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return G, V
+
+    def noise_cov(self, u, dt):
+        return np.asarray(self.default_cov, dtype=float)
+
+
+@dataclass(frozen=True)
+class RangeBearingSensor:
+    """Range-bearing sensor at the robot pose: ``z = [r, β]`` with ``β`` relative to the heading.
+
+    Attributes:
+        sigma_range: m.
+        sigma_bearing: rad.
+        max_range: m, detections beyond it do not happen (simulator) / are not expected.
+        min_range: m.
+        field_of_view: rad, full opening angle centred on the heading (``2π``: all round).
+    """
+
+    sigma_range: float = 0.1
+    sigma_bearing: float = math.radians(1.0)
+    max_range: float = 30.0
+    min_range: float = 0.0
+    field_of_view: float = 2.0 * math.pi
+
+    def __post_init__(self) -> None:
+        _require_positive(
+            "RangeBearingSensor",
+            sigma_range=self.sigma_range,
+            sigma_bearing=self.sigma_bearing,
+            max_range=self.max_range,
+            field_of_view=self.field_of_view,
+        )
+        _require_nonnegative("RangeBearingSensor", min_range=self.min_range)
+        if self.min_range >= self.max_range:
+            raise ValueError("RangeBearingSensor.min_range must be below max_range")
+
+    @property
+    def R(self) -> np.ndarray:
+        """``(2, 2)`` measurement noise covariance."""
+        return np.diag([self.sigma_range**2, self.sigma_bearing**2])
+
+    def in_view(self, z: np.ndarray) -> np.ndarray:
+        """``(M,)`` bool: measurements ``(M, 2)`` inside the range limits and field of view."""
+        r, b = z[:, 0], z[:, 1]
+        inside = (r >= self.min_range) & (r <= self.max_range)
+        if self.field_of_view < 2.0 * math.pi:
+            inside &= np.abs(b) <= 0.5 * self.field_of_view
+        return inside
+
+    @staticmethod
+    def observe(pose: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+        """``h(pose, landmarks)``: ``(M, 2)`` noise-free ``[r, β]`` of landmarks ``(M, 2)``."""
+        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
+        r = np.hypot(d[:, 0], d[:, 1])
+        b = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2])
+        return np.column_stack([r, b])
+
+    @staticmethod
+    def jacobians(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(H_pose (M, 2, 3), H_landmark (M, 2, 2))`` of ``h`` at ``(pose, landmarks)``."""
+        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
+        q = d[:, 0] ** 2 + d[:, 1] ** 2
+        r = np.sqrt(q)
+        m = len(d)
+        H_l = np.empty((m, 2, 2))
+        H_l[:, 0, 0] = d[:, 0] / r
+        H_l[:, 0, 1] = d[:, 1] / r
+        H_l[:, 1, 0] = -d[:, 1] / q
+        H_l[:, 1, 1] = d[:, 0] / q
+        H_p = np.zeros((m, 2, 3))
+        H_p[:, :, :2] = -H_l
+        H_p[:, 1, 2] = -1.0
+        return H_p, H_l
+
+    @staticmethod
+    def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``g(pose, z)``: landmark positions ``(k, 2)`` from measurements ``(k, 2)``."""
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        a = pose[2] + z[:, 1]
+        return np.column_stack([pose[0] + z[:, 0] * np.cos(a), pose[1] + z[:, 0] * np.sin(a)])
+
+    @staticmethod
+    def inverse_jacobians(pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(G_pose (k, 2, 3), G_z (k, 2, 2))`` of ``g`` at ``(pose, z)``."""
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        a = pose[2] + z[:, 1]
+        c, s = np.cos(a), np.sin(a)
+        r = z[:, 0]
+        k = len(z)
+        G_p = np.zeros((k, 2, 3))
+        G_p[:, 0, 0] = 1.0
+        G_p[:, 1, 1] = 1.0
+        G_p[:, 0, 2] = -r * s
+        G_p[:, 1, 2] = r * c
+        G_z = np.empty((k, 2, 2))
+        G_z[:, 0, 0] = c
+        G_z[:, 0, 1] = -r * s
+        G_z[:, 1, 0] = s
+        G_z[:, 1, 1] = r * c
+        return G_p, G_z
