@@ -1,0 +1,32 @@
+"""Data association between detections and the landmarks of an EKF-SLAM state.
+
+One small interface, :class:`Associator`, behind every mode; :func:`make_associator` builds the
+one named in an :class:`AssociationConfig`. Modes: ``known`` (the dataset's landmark ids) and
+``nn`` (nearest neighbour with individual-compatibility χ² gating).
+"""
+
+from __future__ import annotations
+
+from .base import Association, AssociationConfig, Associator
+from .known import KnownAssociator
+from .nn import NearestNeighbourAssociator
+
+__all__ = [
+    "Association",
+    "AssociationConfig",
+    "Associator",
+    "KnownAssociator",
+    "NearestNeighbourAssociator",
+    "ASSOCIATORS",
+    "make_associator",
+]
+
+ASSOCIATORS: dict[str, type[Associator]] = {
+    KnownAssociator.name: KnownAssociator,
+    NearestNeighbourAssociator.name: NearestNeighbourAssociator,
+}
+
+
+def make_associator(config: AssociationConfig) -> Associator:
+    """The associator named by ``config.mode``."""
+    return ASSOCIATORS[config.mode](config)

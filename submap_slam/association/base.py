@@ -1,0 +1,83 @@
+"""The association interface and its configuration."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.stats import chi2
+
+from ..ekf import EKFSlam
+from ..models import RangeBearingSensor
+
+__all__ = ["Association", "AssociationConfig", "Associator", "chi2_gate"]
+
+
+def chi2_gate(confidence: float, dof: int = 2) -> float:
+    """Squared Mahalanobis threshold: ``χ²_dof`` quantile at ``confidence`` (0.95, 2 → 5.991)."""
+    return float(chi2.ppf(confidence, dof))
+
+
+class AssociationConfig(BaseModel):
+    """How detections are paired with landmarks.
+
+    Attributes:
+        mode: ``known`` uses the dataset's landmark ids (detections without an id are dropped);
+            ``nn`` is nearest neighbour with individual-compatibility gating.
+        match_confidence: χ²₂ confidence of the match gate (0.95 → d² ≤ 5.991).
+        new_confidence: χ²₂ confidence of the new-landmark gate: a detection starts a new
+            landmark only if its d² to every landmark exceeds this quantile (0.999 → 13.8).
+            Detections between the two gates are ambiguous and dropped, which avoids duplicates.
+        confirm_after: sightings (including the first) that confirm a provisional landmark.
+            ``1`` confirms at once. Known-association mode always confirms at once.
+        provisional_scans: scans (steps with detections) after which a landmark still
+            unconfirmed is pruned from the state.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["known", "nn"] = "known"
+    match_confidence: float = Field(0.95, gt=0.0, lt=1.0)
+    new_confidence: float = Field(0.999, gt=0.0, lt=1.0)
+    confirm_after: int = Field(2, ge=1)
+    provisional_scans: int = Field(10, ge=1)
+
+
+@dataclass(frozen=True)
+class Association:
+    """Decisions for the ``k`` detections of one scan.
+
+    Attributes:
+        matched_obs: ``(m,)`` indices of detections paired with existing landmarks.
+        matched_slots: ``(m,)`` the EKF slots they are paired with.
+        new_obs: ``(q,)`` indices of detections that start new landmarks.
+        new_labels: ``(q,)`` labels for those landmarks (dataset ids in known mode, ``-1``
+            where the estimator must number them).
+        Every other detection is rejected (ambiguous, or without an id in known mode).
+    """
+
+    matched_obs: np.ndarray
+    matched_slots: np.ndarray
+    new_obs: np.ndarray
+    new_labels: np.ndarray
+
+
+class Associator(ABC):
+    """Pairs detections ``z (k, 2)`` with the landmarks of an :class:`EKFSlam`."""
+
+    name: ClassVar[str]
+    confirms_immediately: ClassVar[bool] = False
+
+    def __init__(self, config: AssociationConfig):
+        self.config = config
+        self.match_gate = chi2_gate(config.match_confidence)
+        self.new_gate = chi2_gate(config.new_confidence)
+
+    @abstractmethod
+    def associate(
+        self, ekf: EKFSlam, sensor: RangeBearingSensor, z: np.ndarray, ids: np.ndarray
+    ) -> Association:
+        """Decide each detection; ``ids (k,)`` may be read only by the ``known`` mode."""

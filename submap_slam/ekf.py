@@ -1,0 +1,230 @@
+"""EKF-SLAM state and filter steps, shared by the plain baseline and by every local submap.
+
+The state is ``x = [robot pose (3); landmark 0 (2); landmark 1 (2); …]`` in one frame (the world
+for the plain EKF, the submap's base frame for a submap) with a dense covariance ``P``.
+Costs, for ``n`` landmarks: prediction O(n) (only the robot rows and columns change),
+augmentation O(n) per new landmark, update O(n²) per observation (one batched update per step).
+Storage grows by doubling, so augmenting is amortised O(n) and never copies the matrix each step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from .geometry import wrap_angle
+from .models import MotionModel, RangeBearingSensor
+
+__all__ = ["EKFSlam"]
+
+ROBOT_DIM = 3
+
+
+class EKFSlam:
+    """Mean and covariance of a robot pose and a growing set of point landmarks.
+
+    Each landmark occupies a *slot* (its index in the state, 0-based) and carries an integer
+    *label* (a dataset id in known-association mode, otherwise a counter) that stays fixed
+    while slots are renumbered by :meth:`remove`.
+
+    Args:
+        pose: ``(3,)`` initial robot pose, in the filter's frame.
+        cov: ``(3, 3)`` initial pose covariance (zeros anchor the frame).
+        capacity: initial number of landmark slots to allocate (grows by doubling).
+    """
+
+    def __init__(self, pose: np.ndarray, cov: np.ndarray, capacity: int = 32):
+        size = ROBOT_DIM + 2 * capacity
+        self._x = np.zeros(size)
+        self._P = np.zeros((size, size))
+        self._x[:3] = pose
+        self._P[:3, :3] = cov
+        self._labels = np.zeros(capacity, dtype=np.int64)
+        self.num_landmarks = 0
+        self._slot_of_label: dict[int, int] = {}
+
+    # ----------------------------------------------------------------- views
+    @property
+    def dim(self) -> int:
+        return ROBOT_DIM + 2 * self.num_landmarks
+
+    @property
+    def x(self) -> np.ndarray:
+        """``(dim,)`` state mean (a view: writes go into the filter)."""
+        return self._x[: self.dim]
+
+    @property
+    def P(self) -> np.ndarray:
+        """``(dim, dim)`` state covariance (a view)."""
+        d = self.dim
+        return self._P[:d, :d]
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self._x[:3].copy()
+
+    @property
+    def pose_cov(self) -> np.ndarray:
+        return self._P[:3, :3].copy()
+
+    @property
+    def labels(self) -> np.ndarray:
+        """``(n,)`` label of the landmark in each slot."""
+        return self._labels[: self.num_landmarks]
+
+    def slot_of(self, label: int) -> int | None:
+        return self._slot_of_label.get(int(label))
+
+    def landmarks(self) -> np.ndarray:
+        """``(n, 2)`` landmark positions (a copy)."""
+        return self._x[3 : self.dim].reshape(-1, 2).copy()
+
+    def landmark_covs(self, slots: np.ndarray | None = None) -> np.ndarray:
+        """``(m, 2, 2)`` marginal covariances of the landmarks in ``slots`` (default all)."""
+        if slots is None:
+            slots = np.arange(self.num_landmarks)
+        idx = ROBOT_DIM + 2 * np.asarray(slots)[:, None] + np.arange(2)
+        return self._P[idx[:, :, None], idx[:, None, :]]
+
+    def robot_landmark_covs(self, slots: np.ndarray) -> np.ndarray:
+        """``(m, 3, 2)`` cross-covariances between the robot and the landmarks in ``slots``."""
+        idx = ROBOT_DIM + 2 * np.asarray(slots)[:, None] + np.arange(2)
+        return np.moveaxis(self._P[:3][:, idx], 1, 0)
+
+    # ----------------------------------------------------------------- steps
+    def predict(self, motion: MotionModel, u: np.ndarray, dt: float, Q: np.ndarray) -> None:
+        """Propagate the robot through one control; O(n): only robot rows/columns change.
+
+        ``P_rr ← G P_rr Gᵀ + V Q Vᵀ``, ``P_rm ← G P_rm``.
+        """
+        d = self.dim
+        x_r = self._x[:3]
+        G, V = motion.jacobians(x_r, u, dt)
+        self._x[:3] = motion.predict(x_r, u, dt)
+        P = self._P
+        P[:3, :3] = G @ P[:3, :3] @ G.T + V @ Q @ V.T
+        if d > ROBOT_DIM:
+            P[:3, 3:d] = G @ P[:3, 3:d]
+            P[3:d, :3] = P[:3, 3:d].T
+
+    def predicted_observations(
+        self, sensor: RangeBearingSensor, slots: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted measurements of landmarks ``slots`` and their innovation covariances.
+
+        Returns ``(z_hat (m, 2), S (m, 2, 2), H_pose (m, 2, 3), H_landmark (m, 2, 2))`` where
+        ``S = H P Hᵀ + R`` uses the robot, landmark and cross blocks of ``P``.
+        """
+        slots = np.asarray(slots, dtype=np.int64)
+        pose = self._x[:3]
+        lm = self._x[ROBOT_DIM + 2 * slots[:, None] + np.arange(2)]
+        z_hat = sensor.observe(pose, lm)
+        H_p, H_l = sensor.jacobians(pose, lm)
+        P_rr = self._P[:3, :3]
+        P_rl = self.robot_landmark_covs(slots)
+        P_ll = self.landmark_covs(slots)
+        cross = H_p @ P_rl @ np.swapaxes(H_l, 1, 2)
+        S = H_p @ P_rr @ np.swapaxes(H_p, 1, 2) + cross + np.swapaxes(cross, 1, 2)
+        S += H_l @ P_ll @ np.swapaxes(H_l, 1, 2) + sensor.R
+        return z_hat, S, H_p, H_l
+
+    def update(self, sensor: RangeBearingSensor, slots: np.ndarray, z: np.ndarray) -> float:
+        """One batched EKF update with measurements ``z (m, 2)`` of landmarks ``slots (m,)``.
+
+        H is used in its sparse form (robot block + one landmark block per row pair); the gain
+        comes from a Cholesky factor of S (no inverse); ``P ← P − (PHᵀ L⁻ᵀ)(PHᵀ L⁻ᵀ)ᵀ`` keeps
+        P exactly symmetric. Returns the normalised innovation squared ``νᵀ S⁻¹ ν`` (χ² with 2m dof).
+        """
+        slots = np.asarray(slots, dtype=np.int64)
+        m = len(slots)
+        if m == 0:
+            return 0.0
+        d = self.dim
+        P = self._P[:d, :d]
+        pose = self._x[:3]
+        cols = ROBOT_DIM + 2 * slots[:, None] + np.arange(2)  # (m, 2) state indices
+        lm = self._x[cols]
+        z_hat = sensor.observe(pose, lm)
+        H_p, H_l = sensor.jacobians(pose, lm)
+        nu = z - z_hat
+        nu[:, 1] = wrap_angle(nu[:, 1])
+
+        # PHᵀ (d, 2m): robot part plus the one landmark block of each observation.
+        PHt = np.einsum("dr,mkr->dmk", P[:, :3], H_p) + np.einsum("dmj,mkj->dmk", P[:, cols], H_l)
+        PHt = PHt.reshape(d, 2 * m)
+        # S = H P Hᵀ + R (2m, 2m): rows of PHᵀ at the robot and at each observed landmark.
+        S = np.einsum("mkr,rn->mkn", H_p, PHt[:3]) + np.einsum("mkj,mjn->mkn", H_l, PHt[cols])
+        S = S.reshape(2 * m, 2 * m)
+        S = 0.5 * (S + S.T)
+        blocks = np.arange(m)
+        S.reshape(m, 2, m, 2)[blocks, :, blocks, :] += sensor.R
+        L = np.linalg.cholesky(S)
+        A = solve_triangular(L, PHt.T, lower=True)  # (2m, d) = L⁻¹ H P
+        w = solve_triangular(L, nu.reshape(-1), lower=True)
+        self._x[:d] += A.T @ w
+        self._x[2] = wrap_angle(self._x[2])
+        P -= A.T @ A
+        return float(w @ w)
+
+    def augment(self, sensor: RangeBearingSensor, z: np.ndarray, labels: np.ndarray) -> np.ndarray:
+        """Add landmarks initialised from measurements ``z (k, 2)``; returns their new slots.
+
+        ``l = g(x_r, z)``; ``P_ln = G_p P_r·`` and ``P_nn = G_p P_rr G_pᵀ + G_z R G_zᵀ``
+        (with the cross terms between landmarks added in the same step). O(k·n).
+        """
+        k = len(z)
+        if k == 0:
+            return np.zeros(0, dtype=np.int64)
+        self._reserve(self.num_landmarks + k)
+        d = self.dim
+        pose = self._x[:3]
+        G_p, G_z = sensor.inverse_jacobians(pose, z)
+        A = G_p.reshape(2 * k, 3)
+        new = slice(d, d + 2 * k)
+        P = self._P
+        self._x[new] = sensor.inverse(pose, z).reshape(-1)
+        P[new, :d] = A @ P[:3, :d]
+        P[:d, new] = P[new, :d].T
+        block = A @ P[:3, :3] @ A.T
+        noise = G_z @ sensor.R @ np.swapaxes(G_z, 1, 2)  # (k, 2, 2)
+        idx = np.arange(2 * k).reshape(k, 2)
+        block[idx[:, :, None], idx[:, None, :]] += noise
+        P[new, new] = block
+        slots = np.arange(self.num_landmarks, self.num_landmarks + k)
+        self._labels[slots] = labels
+        for slot, label in zip(slots.tolist(), np.asarray(labels).tolist()):
+            self._slot_of_label[label] = slot
+        self.num_landmarks += k
+        return slots
+
+    def remove(self, slots: np.ndarray) -> None:
+        """Delete the landmarks in ``slots``; later slots are renumbered (labels are kept)."""
+        slots = np.unique(np.asarray(slots, dtype=np.int64))
+        if len(slots) == 0:
+            return
+        keep_lm = np.ones(self.num_landmarks, dtype=bool)
+        keep_lm[slots] = False
+        keep = np.concatenate([np.ones(3, dtype=bool), np.repeat(keep_lm, 2)])
+        idx = np.flatnonzero(keep)
+        d_new = len(idx)
+        self._x[:d_new] = self._x[idx]
+        self._P[:d_new, :d_new] = self._P[np.ix_(idx, idx)]
+        labels = self.labels[keep_lm].copy()
+        self.num_landmarks = len(labels)
+        self._labels[: self.num_landmarks] = labels
+        self._slot_of_label = {label: slot for slot, label in enumerate(labels.tolist())}
+
+    def _reserve(self, num_landmarks: int) -> None:
+        capacity = len(self._labels)
+        if num_landmarks <= capacity:
+            return
+        new_capacity = max(num_landmarks, 2 * capacity)
+        size = ROBOT_DIM + 2 * new_capacity
+        d = self.dim
+        x = np.zeros(size)
+        x[:d] = self._x[:d]
+        P = np.zeros((size, size))
+        P[:d, :d] = self._P[:d, :d]
+        labels = np.zeros(new_capacity, dtype=np.int64)
+        labels[: self.num_landmarks] = self.labels
+        self._x, self._P, self._labels = x, P, labels

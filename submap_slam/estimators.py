@@ -1,0 +1,299 @@
+"""The estimator contract, the registry of methods, and the plain EKF-SLAM baseline.
+
+Every method (plain EKF, submap SLAM, reference solvers) implements :class:`Estimator`:
+it is built from an :class:`EstimatorSetup` (models and start, never ground truth) and a
+validated configuration, fed :class:`~submap_slam.stream.Step` objects one at a time, then
+finalised and read: trajectory with covariances, landmark map with covariances, diagnostics.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .association import AssociationConfig, make_associator
+from .ekf import EKFSlam
+from .models import MotionModel, RangeBearingSensor
+from .stream import Dataset, Step
+
+__all__ = [
+    "EstimatorSetup",
+    "LandmarkMap",
+    "Estimator",
+    "ESTIMATORS",
+    "register",
+    "make_estimator",
+    "EKFConfig",
+    "EKFSlamEstimator",
+    "OdometryEstimator",
+]
+
+
+@dataclass(frozen=True)
+class EstimatorSetup:
+    """What an estimator may know before the first step: models and the start, no truth."""
+
+    motion: MotionModel
+    sensor: RangeBearingSensor
+    initial_pose: np.ndarray
+    initial_cov: np.ndarray
+
+    @classmethod
+    def from_dataset(cls, dataset: Dataset) -> "EstimatorSetup":
+        return cls(dataset.motion, dataset.sensor, dataset.initial_pose, dataset.initial_cov)
+
+
+@dataclass(frozen=True)
+class LandmarkMap:
+    """Landmark estimates in the world frame.
+
+    Attributes:
+        labels: ``(M,)`` int, the estimator's landmark labels (dataset ids in known mode).
+        xy: ``(M, 2)`` metres.
+        cov: ``(M, 2, 2)`` marginal covariances, m².
+    """
+
+    labels: np.ndarray
+    xy: np.ndarray
+    cov: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+class Estimator(ABC):
+    """One SLAM method. Subclasses set ``name`` and ``Config`` (a pydantic model)."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type[BaseModel]]
+
+    def __init__(self, setup: EstimatorSetup, config: BaseModel | dict | None = None):
+        self.setup = setup
+        self.config = self.Config.model_validate(config or {}) if not isinstance(config, self.Config) else config
+        self.invalid_observations = 0
+
+    @abstractmethod
+    def process(self, step: Step) -> np.ndarray:
+        """Consume one step; return the label given to each of its detections (``(k,)``, -1
+        for a detection that was rejected or not used)."""
+
+    @abstractmethod
+    def current_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest pose ``(3,)`` and its covariance ``(3, 3)`` in the world frame."""
+
+    @property
+    def sees_landmark_ids(self) -> bool:
+        """Whether the runner may show this estimator the dataset's landmark ids."""
+        return False
+
+    def finalize(self) -> None:
+        """Called once after the last step (batch solves, final fusion). Default: nothing."""
+
+    @abstractmethod
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """All ``K + 1`` poses ``(K + 1, 3)`` and their covariances ``(K + 1, 3, 3)``."""
+
+    @abstractmethod
+    def landmark_map(self) -> LandmarkMap:
+        """The landmark map in the world frame."""
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Counters and per-step series for reports; JSON-serialisable values or arrays."""
+        return {"invalid_observations": self.invalid_observations}
+
+    def _valid(self, step: Step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices, measurements ``(k, 2)`` and ids of the usable detections of ``step``.
+
+        Detections with a non-finite value or a non-positive range are rejected and counted.
+        """
+        obs = step.observations
+        ok = np.isfinite(obs.range) & np.isfinite(obs.bearing) & (obs.range > 0)
+        self.invalid_observations += int(len(ok) - np.count_nonzero(ok))
+        idx = np.flatnonzero(ok)
+        return idx, np.column_stack([obs.range[idx], obs.bearing[idx]]), obs.landmark_id[idx]
+
+
+ESTIMATORS: dict[str, type[Estimator]] = {}
+
+
+def register(cls: type[Estimator]) -> type[Estimator]:
+    """Class decorator adding an estimator to :data:`ESTIMATORS` under ``cls.name``."""
+    ESTIMATORS[cls.name] = cls
+    return cls
+
+
+def make_estimator(name: str, setup: EstimatorSetup, config: BaseModel | dict | None = None) -> Estimator:
+    """Build the registered estimator ``name``; ``ValueError`` naming the choices if unknown."""
+    if name not in ESTIMATORS:
+        raise ValueError(f"unknown method {name!r}; choose one of: {', '.join(sorted(ESTIMATORS))}")
+    return ESTIMATORS[name](setup, config)
+
+
+class EKFConfig(BaseModel):
+    """Configuration of the plain EKF-SLAM baseline (also used by each local submap).
+
+    Attributes:
+        association: how detections are paired with landmarks.
+        initial_capacity: landmark slots allocated up front (storage grows by doubling).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    association: AssociationConfig = Field(default_factory=AssociationConfig)
+    initial_capacity: int = Field(64, ge=1)
+
+
+@register
+class EKFSlamEstimator(Estimator):
+    """Plain EKF-SLAM over the whole map in the world frame: O(n²) per step, O(n²) memory.
+
+    Each step: predict with the control, associate the valid detections against the prior,
+    one batched update with the matches, initialise new landmarks, prune stale provisional ones.
+    The trajectory is the filtered (not smoothed) pose after each step.
+    """
+
+    name = "ekf"
+    Config = EKFConfig
+
+    def __init__(self, setup, config=None):
+        super().__init__(setup, config)
+        self.ekf = EKFSlam(setup.initial_pose, setup.initial_cov, self.config.initial_capacity)
+        self.associator = make_associator(self.config.association)
+        self._poses = [np.array(setup.initial_pose, dtype=float)]
+        self._covs = [np.array(setup.initial_cov, dtype=float)]
+        self._next_label = 0
+        self._scan = 0
+        # indexed by label (labels the filter gives are dense counters): sightings, scan of birth
+        self._sightings = np.zeros(self.config.initial_capacity, dtype=np.int64)
+        self._born = np.zeros(self.config.initial_capacity, dtype=np.int64)
+        self.counts = {"matched": 0, "new": 0, "rejected": 0, "pruned": 0, "failed_updates": 0}
+        self.landmark_counts: list[int] = []
+        self.nis: list[tuple[float, int]] = []
+
+    @property
+    def sees_landmark_ids(self) -> bool:
+        return self.config.association.mode == "known"
+
+    def process(self, step: Step) -> np.ndarray:
+        setup = self.setup
+        Q = step.control_cov if step.control_cov is not None else setup.motion.noise_cov(step.control, step.dt)
+        self.ekf.predict(setup.motion, step.control, step.dt, Q)
+        labels = np.full(len(step.observations), -1, dtype=np.int64)
+        idx, z, ids = self._valid(step)
+        if len(z):
+            self._scan += 1
+            self._observe(idx, z, ids, labels)
+        self._poses.append(self.ekf.pose)
+        self._covs.append(self.ekf.pose_cov)
+        self.landmark_counts.append(self.ekf.num_landmarks)
+        return labels
+
+    def _observe(self, idx, z, ids, labels) -> None:
+        ekf, sensor = self.ekf, self.setup.sensor
+        a = self.associator.associate(ekf, sensor, z, ids)
+        labels[idx[a.matched_obs]] = ekf.labels[a.matched_slots]
+        try:
+            nis = ekf.update(sensor, a.matched_slots, z[a.matched_obs])
+            self.nis.append((nis, 2 * len(a.matched_obs)))
+        except np.linalg.LinAlgError:
+            self.counts["failed_updates"] += 1
+        new_labels = a.new_labels.copy()
+        fresh = new_labels < 0
+        new_labels[fresh] = np.arange(self._next_label, self._next_label + np.count_nonzero(fresh))
+        self._next_label += int(np.count_nonzero(fresh))
+        ekf.augment(sensor, z[a.new_obs], new_labels)
+        labels[idx[a.new_obs]] = new_labels
+        self.counts["matched"] += len(a.matched_obs)
+        self.counts["new"] += len(a.new_obs)
+        self.counts["rejected"] += len(z) - len(a.matched_obs) - len(a.new_obs)
+        if not self.associator.confirms_immediately:
+            self._track_provisional(ekf.labels[a.matched_slots], new_labels)
+
+    def _track_provisional(self, seen: np.ndarray, born: np.ndarray) -> None:
+        """Count sightings per label and prune landmarks unconfirmed after the window."""
+        if self._next_label > len(self._sightings):
+            grow = max(self._next_label, 2 * len(self._sightings)) - len(self._sightings)
+            self._sightings = np.concatenate([self._sightings, np.zeros(grow, dtype=np.int64)])
+            self._born = np.concatenate([self._born, np.zeros(grow, dtype=np.int64)])
+        np.add.at(self._sightings, seen, 1)
+        self._sightings[born] = 1
+        self._born[born] = self._scan
+        labels = self.ekf.labels
+        stale = np.flatnonzero(
+            (self._sightings[labels] < self.config.association.confirm_after)
+            & (self._scan - self._born[labels] >= self.config.association.provisional_scans)
+        )
+        if len(stale):
+            self.ekf.remove(stale)
+            self.counts["pruned"] += len(stale)
+
+    def _confirmed_slots(self) -> np.ndarray:
+        labels = self.ekf.labels
+        if self.associator.confirms_immediately:
+            return np.arange(len(labels))
+        return np.flatnonzero(self._sightings[labels] >= self.config.association.confirm_after)
+
+    def current_pose(self):
+        return self.ekf.pose, self.ekf.pose_cov
+
+    def trajectory(self):
+        return np.array(self._poses), np.array(self._covs)
+
+    def landmark_map(self) -> LandmarkMap:
+        slots = self._confirmed_slots()
+        xy = self.ekf.landmarks()[slots] if len(slots) else np.zeros((0, 2))
+        cov = self.ekf.landmark_covs(slots) if len(slots) else np.zeros((0, 2, 2))
+        return LandmarkMap(self.ekf.labels[slots].copy(), xy, cov)
+
+    def diagnostics(self):
+        d = super().diagnostics()
+        d.update(self.counts)
+        d["landmark_count"] = np.array(self.landmark_counts)
+        if self.nis:
+            nis = np.array(self.nis)
+            d["nis"], d["nis_dof"] = nis[:, 0], nis[:, 1].astype(int)
+        return d
+
+
+class OdometryConfig(BaseModel):
+    """Dead reckoning has no parameters."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+@register
+class OdometryEstimator(Estimator):
+    """Dead reckoning: the controls integrated through the motion model, no map.
+
+    The covariance is propagated too (``G P Gᵀ + V Q Vᵀ``), so NEES is defined.
+    """
+
+    name = "odometry"
+    Config = OdometryConfig
+
+    def __init__(self, setup, config=None):
+        super().__init__(setup, config)
+        self._poses = [np.array(setup.initial_pose, dtype=float)]
+        self._covs = [np.array(setup.initial_cov, dtype=float)]
+
+    def process(self, step):
+        motion = self.setup.motion
+        pose, P = self._poses[-1], self._covs[-1]
+        Q = step.control_cov if step.control_cov is not None else motion.noise_cov(step.control, step.dt)
+        G, V = motion.jacobians(pose, step.control, step.dt)
+        self._poses.append(motion.predict(pose, step.control, step.dt))
+        self._covs.append(G @ P @ G.T + V @ Q @ V.T)
+        return np.full(len(step.observations), -1, dtype=np.int64)
+
+    def current_pose(self):
+        return self._poses[-1].copy(), self._covs[-1].copy()
+
+    def trajectory(self):
+        return np.array(self._poses), np.array(self._covs)
+
+    def landmark_map(self):
+        return LandmarkMap(np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))

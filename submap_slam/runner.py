@@ -1,0 +1,185 @@
+"""Run an estimator over a dataset and evaluate the result against ground truth.
+
+The runner is the only place where the steps and the truth meet: it hands the estimator the
+steps (with landmark ids hidden unless the estimator is in known-association mode), times
+every step, and afterwards relates the estimator's landmark labels to the true ids for the
+metrics. Nothing flows back into the estimator.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+from . import metrics
+from .estimators import Estimator, EstimatorSetup, LandmarkMap, make_estimator
+from .stream import UNKNOWN_ID, Dataset
+
+__all__ = ["Result", "run", "evaluate"]
+
+
+@dataclass
+class Result:
+    """Everything one run produced; consumed by metrics, writers and plots.
+
+    Attributes:
+        method: registry name of the estimator.
+        dataset: dataset name.
+        config: the estimator's resolved configuration (JSON-able).
+        times: ``(K + 1,)`` s, time of every pose.
+        poses: ``(K + 1, 3)`` estimated poses, world frame.
+        pose_covs: ``(K + 1, 3, 3)``.
+        landmarks: the estimated map (world frame).
+        landmark_truth_ids: ``(M,)`` the true id of each estimated landmark (the majority id of
+            the detections it was given), ``UNKNOWN_ID`` where there is no truth or it came from clutter.
+        step_times: ``(K,)`` s, wall time of each ``process`` call.
+        finalize_time: s, wall time of ``finalize``.
+        diagnostics: the estimator's diagnostics.
+        observation_labels: ``(N,)`` label given to every detection (``-1``: not used), in stream order.
+        observation_ids: ``(N,)`` the true id of every detection, in stream order (for association metrics).
+    """
+
+    method: str
+    dataset: str
+    config: dict[str, Any]
+    times: np.ndarray
+    poses: np.ndarray
+    pose_covs: np.ndarray
+    landmarks: LandmarkMap
+    landmark_truth_ids: np.ndarray
+    step_times: np.ndarray
+    finalize_time: float
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    observation_labels: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    observation_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def total_time(self) -> float:
+        return float(self.step_times.sum() + self.finalize_time)
+
+
+def run(
+    method: str | Estimator,
+    dataset: Dataset,
+    config: BaseModel | dict | None = None,
+    progress: bool = False,
+    blas_threads: int | None = 1,
+) -> Result:
+    """Feed ``dataset`` to an estimator step by step and collect a :class:`Result`.
+
+    Args:
+        method: a registry name (built with ``config``) or an estimator already built.
+        dataset: the steps, the models and (optionally) the truth.
+        config: estimator configuration when ``method`` is a name.
+        progress: show a progress bar.
+        blas_threads: BLAS threads during the run (``None``: the library's default). One is the
+            default: a filter step is many small dense operations, and multi-threaded BLAS on
+            them is slower, by 20× measured on a busy 2-core machine.
+    """
+    with threadpool_limits(limits=blas_threads, user_api="blas"):
+        return _run(method, dataset, config, progress)
+
+
+def _run(method, dataset, config, progress) -> Result:
+    estimator = method if isinstance(method, Estimator) else make_estimator(method, EstimatorSetup.from_dataset(dataset), config)
+    show_ids = estimator.sees_landmark_ids
+    step_times = np.empty(len(dataset.steps))
+    labels, ids = [], []
+    for k, step in enumerate(tqdm(dataset.steps, desc=f"{estimator.name} on {dataset.name}", unit="step", disable=not progress)):
+        fed = step if show_ids else step.without_ids()
+        t0 = time.perf_counter()
+        labels.append(estimator.process(fed))
+        step_times[k] = time.perf_counter() - t0
+        ids.append(step.observations.landmark_id)
+    t0 = time.perf_counter()
+    estimator.finalize()
+    finalize_time = time.perf_counter() - t0
+    poses, covs = estimator.trajectory()
+    landmark_map = estimator.landmark_map()
+    observation_labels = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
+    observation_ids = np.concatenate(ids) if ids else np.zeros(0, dtype=np.int64)
+    return Result(
+        method=estimator.name,
+        dataset=dataset.name,
+        config=estimator.config.model_dump(mode="json"),
+        times=dataset.times,
+        poses=poses,
+        pose_covs=covs,
+        landmarks=landmark_map,
+        landmark_truth_ids=_majority_ids(landmark_map.labels, observation_labels, observation_ids),
+        step_times=step_times,
+        finalize_time=finalize_time,
+        diagnostics=estimator.diagnostics(),
+        observation_labels=observation_labels,
+        observation_ids=observation_ids,
+    )
+
+
+def _majority_ids(map_labels: np.ndarray, obs_labels: np.ndarray, obs_ids: np.ndarray) -> np.ndarray:
+    """For each map label, the most frequent true id among the detections given that label."""
+    used = obs_labels >= 0
+    votes: dict[int, Counter] = {}
+    for label, true_id in zip(obs_labels[used].tolist(), obs_ids[used].tolist()):
+        votes.setdefault(label, Counter())[true_id] += 1
+    return np.array(
+        [votes[lb].most_common(1)[0][0] if lb in votes else UNKNOWN_ID for lb in map_labels.tolist()],
+        dtype=np.int64,
+    )
+
+
+def evaluate(result: Result, dataset: Dataset, rpe_delta: int = 10) -> dict[str, float]:
+    """Accuracy, consistency and timing of ``result`` against ``dataset.truth``.
+
+    Keys: ``ate`` (m, after SE(2) alignment), ``ate_unaligned`` (m, first pose anchored),
+    ``heading_rmse`` (rad, aligned), ``rpe_trans`` (m) / ``rpe_rot`` (rad) over ``rpe_delta``
+    steps, ``landmark_rmse`` (m, after the same alignment, by true id), ``landmarks``
+    (estimated) and ``landmarks_matched``, ``pose_nees`` (mean robot NEES over the steps where
+    it is defined; χ²₃ has mean 3) and ``landmark_nees`` (mean over landmarks, χ²₂: mean 2),
+    ``nis`` (mean NIS per degree of freedom: 1 when consistent), timing (``step_median``,
+    ``step_p95``, ``step_max``, ``total_time`` s). Accuracy keys are NaN without truth.
+    """
+    out: dict[str, float] = {"landmarks": float(len(result.landmarks))}
+    timing = metrics.timing_summary(result.step_times)
+    out.update(step_median=timing.median, step_p95=timing.p95, step_max=timing.max, total_time=result.total_time)
+    nis = result.diagnostics.get("nis")
+    out["nis"] = float(np.sum(nis) / np.sum(result.diagnostics["nis_dof"])) if nis is not None and len(nis) else float("nan")
+    truth = dataset.truth
+    nan = float("nan")
+    if truth is None:
+        out.update(ate=nan, ate_unaligned=nan, heading_rmse=nan, rpe_trans=nan, rpe_rot=nan, landmark_rmse=nan,
+                   landmarks_matched=0.0, pose_nees=nan, landmark_nees=nan)
+        return out
+    aligned = metrics.ate(result.poses, truth.poses, align=True)
+    out.update(ate=aligned.rmse, heading_rmse=aligned.heading_rmse)
+    out["ate_unaligned"] = metrics.ate(result.poses, truth.poses, align=False).rmse
+    if 1 <= rpe_delta < len(result.poses):
+        out["rpe_trans"], out["rpe_rot"] = metrics.rpe(result.poses, truth.poses, rpe_delta)
+    else:
+        out["rpe_trans"] = out["rpe_rot"] = nan
+    known = result.landmark_truth_ids != UNKNOWN_ID
+    ids, first = np.unique(result.landmark_truth_ids[known], return_index=True)
+    est_xy = result.landmarks.xy[known][first]
+    rmse, matched = metrics.landmark_rmse(ids, est_xy, truth.landmark_ids, truth.landmarks, aligned.alignment)
+    out.update(landmark_rmse=rmse, landmarks_matched=float(matched))
+    out["pose_nees"] = float(np.nanmean(metrics.pose_nees(result.poses, result.pose_covs, truth.poses)))
+    out["landmark_nees"] = _landmark_nees(result, truth, known)
+    return out
+
+
+def _landmark_nees(result: Result, truth, known: np.ndarray) -> float:
+    """Mean NEES of the estimated landmarks against the truth, in the world frame (no alignment)."""
+    if not np.any(known):
+        return float("nan")
+    row = {int(i): r for r, i in enumerate(truth.landmark_ids.tolist())}
+    sel = np.flatnonzero(known)
+    true_rows = np.array([row.get(int(i), -1) for i in result.landmark_truth_ids[sel].tolist()])
+    sel, true_rows = sel[true_rows >= 0], true_rows[true_rows >= 0]
+    errors = result.landmarks.xy[sel] - truth.landmarks[true_rows]
+    return float(np.nanmean(metrics.nees(errors, result.landmarks.cov[sel])))
