@@ -102,7 +102,8 @@ class EKFSlam:
         G, V = motion.jacobians(x_r, u, dt)
         self._x[:3] = motion.predict(x_r, u, dt)
         P = self._P
-        P[:3, :3] = G @ P[:3, :3] @ G.T + V @ Q @ V.T
+        P_rr = G @ P[:3, :3] @ G.T + V @ Q @ V.T
+        P[:3, :3] = 0.5 * (P_rr + P_rr.T)
         if d > ROBOT_DIM:
             P[:3, 3:d] = G @ P[:3, 3:d]
             P[3:d, :3] = P[:3, 3:d].T
@@ -146,8 +147,7 @@ class EKFSlam:
         lm = self._x[cols]
         z_hat = sensor.observe(pose, lm)
         H_p, H_l = sensor.jacobians(pose, lm)
-        nu = z - z_hat
-        nu[:, 1] = wrap_angle(nu[:, 1])
+        nu = sensor.residual(z, z_hat)
 
         # PHᵀ (d, 2m): robot part plus the one landmark block of each observation.
         PHt = np.einsum("dr,mkr->dmk", P[:, :3], H_p) + np.einsum("dmj,mkj->dmk", P[:, cols], H_l)
@@ -189,7 +189,7 @@ class EKFSlam:
         noise = G_z @ sensor.R @ np.swapaxes(G_z, 1, 2)  # (k, 2, 2)
         idx = np.arange(2 * k).reshape(k, 2)
         block[idx[:, :, None], idx[:, None, :]] += noise
-        P[new, new] = block
+        P[new, new] = 0.5 * (block + block.T)
         slots = np.arange(self.num_landmarks, self.num_landmarks + k)
         self._labels[slots] = labels
         for slot, label in zip(slots.tolist(), np.asarray(labels).tolist()):

@@ -21,6 +21,7 @@ __all__ = [
     "CarModel",
     "OdometryModel",
     "RangeBearingSensor",
+    "CartesianSensor",
 ]
 
 
@@ -236,6 +237,13 @@ class RangeBearingSensor:
         return inside
 
     @staticmethod
+    def residual(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
+        """``z − z_hat`` over the last axis ``[r, β]``, the bearing difference wrapped."""
+        nu = np.asarray(z, dtype=float) - z_hat
+        nu[..., 1] = wrap_angle(nu[..., 1])
+        return nu
+
+    @staticmethod
     def observe(pose: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
         """``h(pose, landmarks)``: ``(M, 2)`` noise-free ``[r, β]`` of landmarks ``(M, 2)``."""
         d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
@@ -285,4 +293,72 @@ class RangeBearingSensor:
         G_z[:, 0, 1] = -r * s
         G_z[:, 1, 0] = s
         G_z[:, 1, 1] = r * c
+        return G_p, G_z
+
+
+@dataclass(frozen=True)
+class CartesianSensor:
+    """A landmark observed as a point ``z = [x, y]`` in the robot frame (x forward, y left).
+
+    ``h(pose, l) = R(θ)ᵀ (l − p)``. The pre-processed Victoria Park and g2o ``EDGE_SE2_XY``
+    logs observe landmarks this way; with a fixed heading the model is linear.
+
+    Attributes:
+        sigma_x, sigma_y: m, standard deviations along the robot's axes.
+        max_range: m, range beyond which landmarks are not expected (association candidates).
+    """
+
+    sigma_x: float = 0.1
+    sigma_y: float = 0.1
+    max_range: float = 30.0
+
+    def __post_init__(self) -> None:
+        _require_positive("CartesianSensor", sigma_x=self.sigma_x, sigma_y=self.sigma_y, max_range=self.max_range)
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.diag([self.sigma_x**2, self.sigma_y**2])
+
+    def in_view(self, z: np.ndarray) -> np.ndarray:
+        return np.hypot(z[:, 0], z[:, 1]) <= self.max_range
+
+    @staticmethod
+    def residual(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
+        return np.asarray(z, dtype=float) - z_hat
+
+    @staticmethod
+    def observe(pose: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+    @staticmethod
+    def jacobians(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        m = len(d)
+        Rt = np.array([[c, s], [-s, c]])
+        H_l = np.broadcast_to(Rt, (m, 2, 2)).copy()
+        H_p = np.empty((m, 2, 3))
+        H_p[:, :, :2] = -Rt
+        H_p[:, 0, 2] = -s * d[:, 0] + c * d[:, 1]
+        H_p[:, 1, 2] = -c * d[:, 0] - s * d[:, 1]
+        return H_p, H_l
+
+    @staticmethod
+    def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        return np.column_stack([pose[0] + c * z[:, 0] - s * z[:, 1], pose[1] + s * z[:, 0] + c * z[:, 1]])
+
+    @staticmethod
+    def inverse_jacobians(pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        k = len(z)
+        G_p = np.zeros((k, 2, 3))
+        G_p[:, 0, 0] = G_p[:, 1, 1] = 1.0
+        G_p[:, 0, 2] = -s * z[:, 0] - c * z[:, 1]
+        G_p[:, 1, 2] = c * z[:, 0] - s * z[:, 1]
+        G_z = np.broadcast_to(np.array([[c, -s], [s, c]]), (k, 2, 2)).copy()
         return G_p, G_z

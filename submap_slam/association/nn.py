@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..geometry import wrap_angle
 from .base import Association, Associator
 
 __all__ = ["NearestNeighbourAssociator", "mahalanobis_table"]
@@ -13,11 +12,10 @@ __all__ = ["NearestNeighbourAssociator", "mahalanobis_table"]
 _INFEASIBLE = 1e12
 
 
-def mahalanobis_table(z: np.ndarray, z_hat: np.ndarray, S: np.ndarray) -> np.ndarray:
+def mahalanobis_table(sensor, z: np.ndarray, z_hat: np.ndarray, S: np.ndarray) -> np.ndarray:
     """``(k, c)`` squared Mahalanobis distances of detections ``z (k, 2)`` to predictions
-    ``z_hat (c, 2)`` with innovation covariances ``S (c, 2, 2)``; bearings wrapped."""
-    nu = z[:, None, :] - z_hat[None, :, :]
-    nu[..., 1] = wrap_angle(nu[..., 1])
+    ``z_hat (c, 2)`` with innovation covariances ``S (c, 2, 2)`` (residuals from ``sensor``)."""
+    nu = sensor.residual(z[:, None, :], z_hat[None, :, :])
     det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
     a, b, d = S[:, 1, 1] / det, -S[:, 0, 1] / det, S[:, 0, 0] / det  # S⁻¹ = [[a, b], [b, d]]
     return a * nu[..., 0] ** 2 + 2.0 * b * nu[..., 0] * nu[..., 1] + d * nu[..., 1] ** 2
@@ -41,7 +39,7 @@ class NearestNeighbourAssociator(Associator):
         if len(candidates) == 0:
             return Association(none, none, np.arange(k), np.full(k, -1, dtype=np.int64))
         z_hat, S, _, _ = ekf.predicted_observations(sensor, candidates)
-        d2 = mahalanobis_table(z, z_hat, S)
+        d2 = mahalanobis_table(sensor, z, z_hat, S)
         cost = np.where(d2 <= self.match_gate, d2, _INFEASIBLE)
         rows, cols = linear_sum_assignment(cost)
         ok = cost[rows, cols] < _INFEASIBLE
