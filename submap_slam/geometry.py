@@ -26,6 +26,8 @@ __all__ = [
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles (radians) to ``[-π, π)``; keeps scalars scalar."""
     wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    # np.mod of a rounding error below zero returns exactly 2π, which would give +π
+    wrapped = np.where(wrapped >= np.pi, -np.pi, wrapped)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
 
 
