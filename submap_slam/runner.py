@@ -92,7 +92,7 @@ def _run(method, dataset, config, progress) -> Result:
     show_ids = estimator.sees_landmark_ids
     step_times = np.empty(len(dataset.steps))
     labels, ids = [], []
-    for k, step in enumerate(tqdm(dataset.steps, desc=f"{estimator.name} on {dataset.name}", unit="step", disable=not progress)):
+    for k, step in enumerate(tqdm(dataset.steps, desc=f"{estimator.name} on {dataset.name}", unit="step", disable=not progress, leave=False)):
         fed = step if show_ids else step.without_ids()
         t0 = time.perf_counter()
         labels.append(estimator.process(fed))

@@ -29,7 +29,7 @@ class AssociationConfig(BaseModel):
             ``nn`` is nearest neighbour with individual-compatibility gating.
         match_confidence: χ²₂ confidence of the match gate (0.95 → d² ≤ 5.991).
         new_confidence: χ²₂ confidence of the new-landmark gate: a detection starts a new
-            landmark only if its d² to every landmark exceeds this quantile (0.999 → 13.8).
+            landmark only if its d² to every landmark exceeds this quantile (0.9999 → 18.4).
             Detections between the two gates are ambiguous and dropped, which avoids duplicates.
         confirm_after: sightings (including the first) that confirm a provisional landmark.
             ``1`` confirms at once. Known-association mode always confirms at once.
@@ -41,7 +41,7 @@ class AssociationConfig(BaseModel):
 
     mode: Literal["known", "nn"] = "known"
     match_confidence: float = Field(0.95, gt=0.0, lt=1.0)
-    new_confidence: float = Field(0.999, gt=0.0, lt=1.0)
+    new_confidence: float = Field(0.9999, gt=0.0, lt=1.0)
     confirm_after: int = Field(2, ge=1)
     provisional_scans: int = Field(10, ge=1)
 

@@ -1,0 +1,181 @@
+"""The ``submap-slam`` command: ``demo`` and ``run``.
+
+Heavy imports (numpy, matplotlib, gtsam) happen inside the commands, so ``--help`` is instant.
+Every user error (bad option, invalid parameter, unreadable file, existing output) ends with one
+clear message and exit status 1 or 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import click
+
+RESULT_COLUMNS = [
+    ("method", "method", ""),
+    ("association", "association", ""),
+    ("ate", "ATE [m]", ".3f"),
+    ("landmark_rmse", "landmark RMSE [m]", ".3f"),
+    ("pose_nees", "pose NEES (χ²₃: 3)", ".2f"),
+    ("landmarks", "landmarks", ".0f"),
+    ("step_median_ms", "median step [ms]", ".3f"),
+    ("total_time", "total [s]", ".2f"),
+]
+
+
+def _user_errors(command):
+    """Turn invalid input into a one-line ``Error: …`` instead of a traceback."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        from pydantic import ValidationError
+
+        try:
+            return command(*args, **kwargs)
+        except ValidationError as e:
+            problems = "; ".join(f"{'.'.join(map(str, err['loc'])) or 'value'}: {err['msg']}" for err in e.errors())
+            raise click.ClickException(f"invalid configuration: {problems}") from None
+        except (ValueError, OSError) as e:
+            raise click.ClickException(str(e)) from None
+
+    return wrapper
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="submap-slam")
+def main() -> None:
+    """Large-scale 2D landmark SLAM: plain EKF-SLAM, local submaps and GTSAM fusion."""
+
+
+def _row(result, metrics: dict[str, float]) -> dict[str, Any]:
+    return {
+        "method": result.method,
+        "association": result.config.get("association", {}).get("mode", "–"),
+        **metrics,
+        "step_median_ms": 1e3 * metrics["step_median"],
+    }
+
+
+def _save_figure(fig, path: Path) -> None:
+    fig.savefig(path, dpi=130)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+@main.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("submap-slam-demo"),
+              show_default=True, help="Directory for the figure and the results table.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Simulator seed.")
+@click.option("--overwrite", is_flag=True, help="Allow writing into a non-empty output directory.")
+@click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@_user_errors
+def demo(out_dir: Path, seed: int, overwrite: bool, quiet: bool) -> None:
+    """Simulate the classic toolbox world and compare the methods on it (no downloads).
+
+    Prints a table (method, ATE, landmark RMSE, NEES, time) and writes demo.png: truth,
+    odometry, estimates and maps with 95% ellipses.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import io
+    from .datasets import load_dataset
+    from .plot import plot_results
+    from .runner import evaluate, run
+    from .tables import markdown_table
+
+    out = io.prepare_output_dir(out_dir, overwrite)
+    dataset = load_dataset("sim:toolbox", seed)
+    runs = [("odometry", {}), ("ekf", {"association": {"mode": "known"}}), ("ekf", {"association": {"mode": "nn"}})]
+    results = [run(method, dataset, config, progress=not quiet) for method, config in runs]
+    rows = [_row(r, evaluate(r, dataset)) for r in results]
+    table = markdown_table(rows, RESULT_COLUMNS)
+    (out / "results.md").write_text(table + "\n")
+    io.write_json(out / "results.json", {"dataset": dataset.name, "seed": seed, "results": rows})
+    fig = plot_results(dataset, results[1:], odometry=results[0].poses, title=f"{dataset.name}, seed {seed}")
+    _save_figure(fig, out / "demo.png")
+    if not quiet:
+        click.echo(f"{dataset.name}: {len(dataset.steps)} steps, {len(dataset.truth.landmarks)} landmarks, "
+                   f"{dataset.num_observations} detections (seed {seed})\n")
+        click.echo(table)
+        click.echo(f"\nwrote {out / 'demo.png'}, {out / 'results.md'}, {out / 'results.json'}")
+
+
+def _method_choices() -> list[str]:
+    from .estimators import ESTIMATORS
+
+    return sorted(ESTIMATORS)
+
+
+@main.command(name="run")
+@click.option("--dataset", "dataset_spec", default=None, metavar="KIND:ARG",
+              help="sim:toolbox (default), sim:procedural, or toolbox:PATH.mat.")
+@click.option("--method", default=None, metavar="NAME", help="Estimator name: ekf (default), odometry, …")
+@click.option("--association", type=click.Choice(["known", "nn"]), default=None,
+              help="Association mode (overrides the config file).")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Simulator seed (default 0).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TOML/JSON file with [run], [dataset] and [estimator] tables.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Output directory (must be new or empty unless --overwrite).")
+@click.option("--overwrite", is_flag=True, help="Allow writing into a non-empty output directory.")
+@click.option("--no-plot", is_flag=True, help="Do not write map.png.")
+@click.option("--quiet", is_flag=True, help="No progress bar and no table.")
+@_user_errors
+def run_command(dataset_spec, method, association, seed, config_file, out_dir, overwrite, no_plot, quiet) -> None:
+    """Run one method on one dataset and write its results.
+
+    Writes trajectory.tum (evo-compatible), landmarks.csv, metrics.json, config.toml (the
+    resolved configuration, usable as --config) and map.png.
+    """
+    from . import io
+    from .datasets import dataset_config, simulate
+    from .estimators import ESTIMATORS
+    from .runner import evaluate, run
+    from .tables import markdown_table
+
+    file_config = io.load_config(config_file) if config_file else {}
+    unknown = set(file_config) - {"run", "dataset", "estimator"}
+    if unknown:
+        raise ValueError(f"{config_file}: unknown tables {sorted(unknown)}; expected [run], [dataset], [estimator]")
+    settings = file_config.get("run", {})
+    dataset_spec = dataset_spec or settings.get("dataset", "sim:toolbox")
+    method = method or settings.get("method", "ekf")
+    seed = seed if seed is not None else settings.get("seed", 0)
+    if method not in ESTIMATORS:
+        raise click.BadParameter(f"unknown method {method!r}; choose one of: {', '.join(_method_choices())}",
+                                 param_hint="--method")
+    estimator_config = dict(file_config.get("estimator", {}))
+    if association:
+        estimator_config["association"] = {**estimator_config.get("association", {}), "mode": association}
+    world = dataset_config(dataset_spec, file_config.get("dataset"))
+    estimator_config = ESTIMATORS[method].Config.model_validate(estimator_config)
+    out = io.prepare_output_dir(out_dir, overwrite)
+    dataset = simulate(world, seed)
+    result = run(method, dataset, estimator_config, progress=not quiet)
+    metrics = evaluate(result, dataset)
+    io.write_tum(out / "trajectory.tum", result.times, result.poses)
+    io.write_landmarks_csv(out / "landmarks.csv", result.landmarks, result.landmark_truth_ids)
+    io.write_json(out / "metrics.json", {"dataset": dataset.name, "method": method, **metrics,
+                                         "diagnostics": _scalar_diagnostics(result.diagnostics)})
+    io.write_toml(out / "config.toml", {"run": {"dataset": dataset_spec, "method": method, "seed": seed},
+                                        "dataset": world.model_dump(mode="json", exclude={"kind"}),
+                                        "estimator": result.config})
+    if not no_plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from .plot import plot_results
+
+        _save_figure(plot_results(dataset, [result], title=f"{dataset.name}, seed {seed}"), out / "map.png")
+    if not quiet:
+        click.echo(markdown_table([_row(result, metrics)], RESULT_COLUMNS))
+        click.echo(f"\nwrote {out}/")
+
+
+def _scalar_diagnostics(diagnostics: dict[str, Any]) -> dict[str, Any]:
+    """The counters of a diagnostics dict (per-step series are left out of metrics.json)."""
+    return {k: v for k, v in diagnostics.items() if isinstance(v, (int, float, str))}

@@ -1,0 +1,77 @@
+"""Datasets: the simulator and one loader per format, behind one ``KIND:ARG`` spec.
+
+``load_dataset("sim:toolbox", seed=0)`` simulates the built-in toolbox world;
+``sim:procedural`` a large road-lattice world; ``toolbox:PATH.mat`` simulates the toolbox
+scenario on a classic toolbox world file. ``options`` are the fields of the matching
+simulator configuration (validated; errors name the field).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+from pydantic import BaseModel
+
+from ..stream import Dataset
+from .simulator import ProceduralWorldConfig, SensorConfig, ToolboxWorldConfig, simulate
+from .toolbox import default_world, load_toolbox_world
+
+__all__ = [
+    "DATASET_KINDS",
+    "dataset_config",
+    "load_dataset",
+    "data_dir",
+    "simulate",
+    "ToolboxWorldConfig",
+    "ProceduralWorldConfig",
+    "SensorConfig",
+    "default_world",
+    "load_toolbox_world",
+]
+
+
+def data_dir() -> Path:
+    """Folder of the real datasets: ``$SUBMAP_SLAM_DATA``, default ``../shared/datasets``
+    relative to the repository root."""
+    default = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
+    return Path(os.environ.get("SUBMAP_SLAM_DATA", default))
+
+
+def _sim_config(arg: str, options: dict[str, Any]) -> BaseModel:
+    worlds = {"toolbox": ToolboxWorldConfig, "procedural": ProceduralWorldConfig}
+    if arg not in worlds:
+        raise ValueError(f"unknown simulated world {arg!r}; choose one of: {', '.join(worlds)}")
+    return worlds[arg].model_validate(options)
+
+
+def _toolbox_file_config(arg: str, options: dict[str, Any]) -> BaseModel:
+    if not arg:
+        raise ValueError("toolbox: needs the path of a .mat world, e.g. toolbox:example_webmap.mat")
+    return ToolboxWorldConfig.model_validate({**options, "world_file": arg})
+
+
+DATASET_KINDS: dict[str, Callable[[str, dict[str, Any]], BaseModel]] = {
+    "sim": _sim_config,
+    "toolbox": _toolbox_file_config,
+}
+"""Dataset kind → function ``(arg, options) → validated configuration``."""
+
+
+def _split(spec: str) -> tuple[str, str]:
+    kind, _, arg = spec.partition(":")
+    if kind not in DATASET_KINDS:
+        raise ValueError(f"unknown dataset kind {kind!r} in {spec!r}; use KIND:ARG with KIND one of: {', '.join(DATASET_KINDS)}")
+    return kind, arg
+
+
+def dataset_config(spec: str, options: dict[str, Any] | None = None) -> BaseModel:
+    """The validated configuration of dataset ``spec`` (``KIND:ARG``) with ``options``."""
+    kind, arg = _split(spec)
+    return DATASET_KINDS[kind](arg, dict(options or {}))
+
+
+def load_dataset(spec: str, seed: int = 0, options: dict[str, Any] | None = None) -> Dataset:
+    """Build the dataset named by ``spec`` (``KIND:ARG``); simulated ones use ``seed``."""
+    return simulate(dataset_config(spec, options), seed)
