@@ -1,0 +1,113 @@
+"""The submap-slam command: outputs, reproducible configs, and clear errors on bad input."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from submap_slam import io
+from submap_slam.cli import main
+
+
+@pytest.fixture
+def cli():
+    return CliRunner()
+
+
+def test_demo_writes_the_table_and_the_figure_and_ekf_beats_odometry(cli, tmp_path):
+    out = tmp_path / "demo"
+    result = cli.invoke(main, ["demo", "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert (out / "demo.png").stat().st_size > 10_000
+    rows = {(r["method"], r["association"]): r for r in json.loads((out / "results.json").read_text())["results"]}
+    assert set(rows) == {("odometry", "–"), ("ekf", "known"), ("ekf", "nn")}
+    assert rows[("ekf", "known")]["ate"] < 0.3 * rows[("odometry", "–")]["ate"]
+    assert "landmark RMSE" in (out / "results.md").read_text()
+
+
+def test_demo_refuses_a_non_empty_directory_unless_asked(cli, tmp_path):
+    (tmp_path / "keep.txt").write_text("mine")
+    result = cli.invoke(main, ["demo", "--out", str(tmp_path), "--quiet"])
+    assert result.exit_code == 1 and "not empty" in result.output and "--overwrite" in result.output
+    assert (tmp_path / "keep.txt").read_text() == "mine"
+    assert not (tmp_path / "demo.png").exists()
+
+
+def test_run_writes_results_and_its_config_reproduces_the_run(cli, tmp_path):
+    first = tmp_path / "a"
+    result = cli.invoke(main, ["run", "--method", "ekf", "--association", "nn", "--seed", "3", "--out", str(first)])
+    assert result.exit_code == 0, result.output
+    assert {p.name for p in first.iterdir()} == {"trajectory.tum", "landmarks.csv", "metrics.json", "config.toml", "map.png"}
+    metrics = json.loads((first / "metrics.json").read_text())
+    assert metrics["method"] == "ekf" and metrics["ate"] < 0.5
+    config = io.load_config(first / "config.toml")
+    assert config["run"] == {"dataset": "sim:toolbox", "method": "ekf", "seed": 3}
+    assert config["estimator"]["association"]["mode"] == "nn"
+    second = tmp_path / "b"
+    result = cli.invoke(main, ["run", "--config", str(first / "config.toml"), "--out", str(second), "--quiet", "--no-plot"])
+    assert result.exit_code == 0, result.output
+    t1, p1 = io.read_tum(first / "trajectory.tum")
+    t2, p2 = io.read_tum(second / "trajectory.tum")
+    np.testing.assert_array_equal(t1, t2)
+    np.testing.assert_array_equal(p1, p2)
+    assert (first / "landmarks.csv").read_text() == (second / "landmarks.csv").read_text()
+
+
+def test_tum_trajectory_round_trips(tmp_path):
+    times = np.array([0.0, 0.5, 1.0])
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, -2.0, 3.1], [4.0, 5.0, -3.1]])
+    io.write_tum(tmp_path / "t.tum", times, poses)
+    t, p = io.read_tum(tmp_path / "t.tum")
+    np.testing.assert_allclose(t, times)
+    np.testing.assert_allclose(p, poses, atol=1e-8)
+
+
+def write(tmp_path, text, name="bad.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", "--method", "fastslam"], "unknown method 'fastslam'"),
+        (["run", "--dataset", "nowhere:x"], "unknown dataset kind 'nowhere'"),
+        (["run", "--dataset", "sim:moon"], "unknown simulated world 'moon'"),
+        (["run", "--dataset", "toolbox:/no/such/world.mat"], "/no/such/world.mat"),
+        (["run", "--config", "/no/such/config.toml"], "cannot read config file /no/such/config.toml"),
+        (["run", "--association", "magic"], "Invalid value for '--association'"),
+        (["run", "--seed", "-1"], "Invalid value for '--seed'"),
+    ],
+)
+def test_bad_arguments_give_one_clear_message(cli, tmp_path, args, message):
+    result = cli.invoke(main, args + ["--out", str(tmp_path / "out"), "--quiet"])
+    assert result.exit_code in (1, 2)
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "out" / "metrics.json").exists()
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[dataset]\nsigma_v = -0.3\n", "sigma_v"),
+        ("[dataset]\ndt = 0\n", "dt"),
+        ("[dataset.sensor]\nsigma_range = -1\n", "sensor.sigma_range"),
+        ("[estimator]\nassociation = { match_confidence = 2.0 }\n", "association.match_confidence"),
+        ("[estimator]\nunknown_knob = 1\n", "unknown_knob"),
+        ("[datasett]\n", "unknown tables"),
+        ("this is = = not toml", "not valid TOML"),
+    ],
+)
+def test_invalid_configuration_names_the_field(cli, tmp_path, text, message):
+    result = cli.invoke(main, ["run", "--config", write(tmp_path, text), "--out", str(tmp_path / "out"), "--quiet"])
+    assert result.exit_code == 1, result.output
+    assert message in result.output and "Traceback" not in result.output
+
+
+def test_help_is_available_everywhere(cli):
+    for args in (["--help"], ["demo", "--help"], ["run", "--help"]):
+        result = cli.invoke(main, args)
+        assert result.exit_code == 0 and "Usage" in result.output
