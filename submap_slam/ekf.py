@@ -13,7 +13,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from .geometry import wrap_angle
-from .models import MotionModel, RangeBearingSensor
+from .models import MotionModel, ObservationModel
 
 __all__ = ["EKFSlam"]
 
@@ -109,7 +109,7 @@ class EKFSlam:
             P[3:d, :3] = P[:3, 3:d].T
 
     def predicted_observations(
-        self, sensor: RangeBearingSensor, slots: np.ndarray
+        self, sensor: ObservationModel, slots: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Predicted measurements of landmarks ``slots`` and their innovation covariances.
 
@@ -129,7 +129,7 @@ class EKFSlam:
         S += H_l @ P_ll @ np.swapaxes(H_l, 1, 2) + sensor.R
         return z_hat, S, H_p, H_l
 
-    def update(self, sensor: RangeBearingSensor, slots: np.ndarray, z: np.ndarray) -> float:
+    def update(self, sensor: ObservationModel, slots: np.ndarray, z: np.ndarray) -> float:
         """One batched EKF update with measurements ``z (m, 2)`` of landmarks ``slots (m,)``.
 
         H is used in its sparse form (robot block + one landmark block per row pair); the gain
@@ -166,7 +166,7 @@ class EKFSlam:
         P -= A.T @ A
         return float(w @ w)
 
-    def augment(self, sensor: RangeBearingSensor, z: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    def augment(self, sensor: ObservationModel, z: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """Add landmarks initialised from measurements ``z (k, 2)``; returns their new slots.
 
         ``l = g(x_r, z)``; ``P_ln = G_p P_r·`` and ``P_nn = G_p P_rr G_pᵀ + G_z R G_zᵀ``

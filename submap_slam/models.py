@@ -22,6 +22,7 @@ __all__ = [
     "OdometryModel",
     "RangeBearingSensor",
     "CartesianSensor",
+    "ObservationModel",
 ]
 
 
@@ -362,3 +363,8 @@ class CartesianSensor:
         G_p[:, 1, 2] = c * z[:, 0] - s * z[:, 1]
         G_z = np.broadcast_to(np.array([[c, -s], [s, c]]), (k, 2, 2)).copy()
         return G_p, G_z
+
+
+ObservationModel = RangeBearingSensor | CartesianSensor
+"""Any landmark observation model: ``observe``, ``jacobians``, ``inverse``, ``inverse_jacobians``,
+``residual``, ``R``, ``max_range``, ``in_view``, all on ``(k, 2)`` measurements."""

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.stats import chi2
 
 from ..ekf import EKFSlam
-from ..models import RangeBearingSensor
+from ..models import ObservationModel
 
 __all__ = ["Association", "AssociationConfig", "Associator", "chi2_gate"]
 
@@ -78,6 +78,6 @@ class Associator(ABC):
 
     @abstractmethod
     def associate(
-        self, ekf: EKFSlam, sensor: RangeBearingSensor, z: np.ndarray, ids: np.ndarray
+        self, ekf: EKFSlam, sensor: ObservationModel, z: np.ndarray, ids: np.ndarray
     ) -> Association:
         """Decide each detection; ``ids (k,)`` may be read only by the ``known`` mode."""

@@ -147,11 +147,14 @@ class ProceduralWorldConfig(_Config):
     avoids most U-turns). It covers every road and drives most of them several times, far apart in
     time. Legs between loops follow the roads.
 
-    A unicycle robot starts at the origin heading along the first road and tracks the route's
-    lattice nodes with a heading controller: with ``e`` the bearing error to the current node,
-    ``ω = sign(e)·min(heading_gain·|e|, max_turn_rate)`` and ``v = speed·max(cos e, 0)`` (it slows
-    for sharp turns and turns on the spot for U-turns); a node within ``waypoint_radius`` is
-    reached. The true poses integrate these true controls with ``UnicycleModel.predict``.
+    A unicycle robot starts at the origin heading along the first road and drives to the route's
+    corners in turn with a heading controller: with ``e`` the bearing error to the current corner
+    and ``d`` the distance to it, ``ω = sign(e)·min(heading_gain·|e|, max_turn_rate)`` and
+    ``v = min(speed·max(cos 2e, 0), max_turn_rate·d)``, zero for ``|e| ≥ 45°`` (it turns on the spot
+    for sharp turns and U-turns, and slows before a corner so that its turning radius stays below
+    the distance to it: it keeps within about a metre of the road centrelines at the default
+    settings); a corner within ``waypoint_radius`` is reached. The true poses integrate these true
+    controls with ``UnicycleModel.predict``.
     ``n_steps`` steps are simulated (cycling the route if it is longer than one pass); ``None``
     ends the run when the route has been driven once.
     """
@@ -167,17 +170,21 @@ class ProceduralWorldConfig(_Config):
     dt: float = Field(0.1, gt=0, description="s, control interval")
     max_turn_rate: float = Field(math.radians(30.0), gt=0, description="rad/s, turn-rate limit")
     heading_gain: float = Field(2.0, gt=0, description="1/s, turn rate per rad of heading error")
-    waypoint_radius: float = Field(1.0, gt=0, description="m, distance at which a lattice node counts as reached")
+    waypoint_radius: float = Field(1.0, gt=0, description="m, distance at which a route corner counts as reached")
     n_steps: int | None = Field(None, ge=1, description="number of steps; None: one pass along the route")
     observe_every: int = Field(1, ge=1, description="observations at every n-th step")
     sigma_v: float = Field(0.05, ge=0, description="m/s, standard deviation of the measured speed")
-    sigma_omega: float = Field(math.radians(0.5), ge=0, description="rad/s, standard deviation of the measured turn rate")
+    sigma_omega: float = Field(
+        math.radians(0.5), ge=0, description="rad/s, standard deviation of the measured turn rate"
+    )
     sensor: SensorConfig = Field(default_factory=lambda: SensorConfig(max_range=15.0))
 
     @model_validator(mode="after")
     def _check_band(self) -> "ProceduralWorldConfig":
         if self.clearance >= self.landmark_band:
             raise ValueError(f"clearance ({self.clearance}) must be below band ({self.landmark_band})")
+        if 2 * self.clearance >= self.block_size:
+            raise ValueError(f"clearance ({self.clearance}) must be below half the block_size ({self.block_size})")
         return self
 
     @property
@@ -227,7 +234,9 @@ def _simulate_toolbox(config: ToolboxWorldConfig, seed: int) -> Dataset:
     motion = CarModel(wheelbase=config.wheelbase, sigma_v=config.sigma_v, sigma_steer=config.sigma_steer)
     poses_w, controls_true = _drive_toolbox(config, motion, waypoints_w)
     name = f"toolbox-{world_name}-seed{seed}"
-    return _assemble(name, motion, config.sensor, poses_w, controls_true, config.dt, config.observe_every, landmarks_w, seed)
+    return _assemble(
+        name, motion, config.sensor, poses_w, controls_true, config.dt, config.observe_every, landmarks_w, seed
+    )
 
 
 def _drive_toolbox(
@@ -270,14 +279,17 @@ def _drive_toolbox(
 
 
 def _simulate_procedural(config: ProceduralWorldConfig, seed: int) -> Dataset:
-    band = config.landmark_band
     nx, ny, count = _lattice_shape(config)
-    landmarks_w = _band_landmarks(nx, ny, config.block_size, config.clearance, band, count, _rng(seed, _STREAM_WORLD))
+    landmarks_w = _band_landmarks(
+        nx, ny, config.block_size, config.clearance, config.landmark_band, count, _rng(seed, _STREAM_WORLD)
+    )
     route_w = _lattice_route(nx, ny, config.group_size) * config.block_size
     motion = UnicycleModel(sigma_v=config.sigma_v, sigma_omega=config.sigma_omega)
     poses_w, controls_true = _drive_route(config, motion, route_w)
     name = f"procedural-{nx}x{ny}-{count}lm-seed{seed}"
-    return _assemble(name, motion, config.sensor, poses_w, controls_true, config.dt, config.observe_every, landmarks_w, seed)
+    return _assemble(
+        name, motion, config.sensor, poses_w, controls_true, config.dt, config.observe_every, landmarks_w, seed
+    )
 
 
 def _dilated_lattice_area(nx: int, ny: int, block: float, radius: float) -> float:
@@ -370,7 +382,12 @@ def _lattice_route(nx: int, ny: int, group: int) -> np.ndarray:
                 for bi in range(i0, i1) if eastward else range(i1 - 1, i0 - 1, -1):
                     loop(bi, bj, bi + 1, bj + 1, eastward)
     go(0, 0)
-    return np.array(route, dtype=float)
+    nodes = np.array(route, dtype=float)
+    # Keep the corners only (and both ends): drop nodes passed straight through.
+    d_in, d_out = np.diff(nodes[:-1], axis=0), np.diff(nodes[1:], axis=0)
+    cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
+    straight = (cross == 0) & (np.einsum("ij,ij->i", d_in, d_out) > 0)
+    return nodes[np.concatenate([[True], ~straight, [True]])]
 
 
 def _drive_route(
@@ -392,15 +409,20 @@ def _drive_route(
     target = 1
     for _ in range(limit):
         wx, wy = waypoints[target]
-        if (wx - pose[0]) ** 2 + (wy - pose[1]) ** 2 < radius2:
+        dx, dy = wx - pose[0], wy - pose[1]
+        if dx * dx + dy * dy < radius2:
             target += 1
             if target == len(waypoints):
                 if config.n_steps is None:
                     break
                 target = 1  # the route is closed: waypoints[-1] == waypoints[0]
             wx, wy = waypoints[target]
-        error = math.remainder(math.atan2(wy - pose[1], wx - pose[0]) - pose[2], _TWO_PI)
-        u = (speed * max(math.cos(error), 0.0), math.copysign(min(gain * abs(error), max_rate), error))
+            dx, dy = wx - pose[0], wy - pose[1]
+        error = math.remainder(math.atan2(dy, dx) - pose[2], _TWO_PI)
+        # Slow for heading errors (stop beyond 45°), and near a corner so that the turn radius
+        # v/ω_max stays below the distance to it.
+        v = min(speed * max(math.cos(min(2.0 * abs(error), math.pi)), 0.0), max_rate * math.hypot(dx, dy))
+        u = (v, math.copysign(min(gain * abs(error), max_rate), error))
         pose = motion.predict(pose, u, dt).tolist()
         poses.append(pose)
         controls.append(u)
@@ -424,7 +446,7 @@ def _observe(
     """
     sensor = config.sensor()
     pairs = cKDTree(poses_w[:, :2]).sparse_distance_matrix(
-        cKDTree(landmarks_w.reshape(-1, 2)), config.max_range, output_type="ndarray"
+        cKDTree(landmarks_w), config.max_range, output_type="ndarray"
     )
     pairs = pairs[np.lexsort((pairs["j"], pairs["i"]))]  # a fixed order for the random draws
     scan, ids = pairs["i"], pairs["j"]
