@@ -10,6 +10,8 @@ in which ``a`` is given. ``between(a, b) = inverse(a) ⊕ b`` (gtsam's ``a.betwe
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -25,6 +27,11 @@ __all__ = [
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles (radians) to ``[-π, π)``; keeps scalars scalar."""
+    if isinstance(angle, (float, int)):  # fast path: filters wrap one heading per step
+        wrapped = math.fmod(angle + math.pi, 2.0 * math.pi)
+        wrapped = wrapped + 2.0 * math.pi if wrapped < 0.0 else wrapped
+        wrapped -= math.pi
+        return -math.pi if wrapped >= math.pi else wrapped
     wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
     # np.mod of a rounding error below zero returns exactly 2π, which would give +π
     wrapped = np.where(wrapped >= np.pi, -np.pi, wrapped)
