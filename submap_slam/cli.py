@@ -133,7 +133,7 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
     """
     from . import io
     from .datasets import dataset_config, simulate
-    from .estimators import ESTIMATORS
+    from .estimators import ESTIMATORS, estimator_class
     from .runner import evaluate, run
     from .tables import markdown_table
 
@@ -152,7 +152,7 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
     if association:
         estimator_config["association"] = {**estimator_config.get("association", {}), "mode": association}
     world = dataset_config(dataset_spec, file_config.get("dataset"))
-    estimator_config = ESTIMATORS[method].Config.model_validate(estimator_config)
+    estimator_config = estimator_class(method).Config.model_validate(estimator_config)
     out = io.prepare_output_dir(out_dir, overwrite)
     dataset = simulate(world, seed)
     result = run(method, dataset, estimator_config, progress=not quiet)

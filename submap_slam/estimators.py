@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from importlib import import_module
 from typing import Any, ClassVar
 
 import numpy as np
@@ -25,7 +26,7 @@ __all__ = [
     "LandmarkMap",
     "Estimator",
     "ESTIMATORS",
-    "register",
+    "estimator_class",
     "make_estimator",
     "EKFConfig",
     "EKFSlamEstimator",
@@ -117,20 +118,24 @@ class Estimator(ABC):
         return idx, np.column_stack([obs.range[idx], obs.bearing[idx]]), obs.landmark_id[idx]
 
 
-ESTIMATORS: dict[str, type[Estimator]] = {}
+ESTIMATORS: dict[str, str] = {
+    "ekf": "submap_slam.estimators:EKFSlamEstimator",
+    "odometry": "submap_slam.estimators:OdometryEstimator",
+}
+"""Method name → ``"module:Class"``; imported on first use, so gtsam loads only when needed."""
 
 
-def register(cls: type[Estimator]) -> type[Estimator]:
-    """Class decorator adding an estimator to :data:`ESTIMATORS` under ``cls.name``."""
-    ESTIMATORS[cls.name] = cls
-    return cls
+def estimator_class(name: str) -> type[Estimator]:
+    """The estimator class registered as ``name``; ``ValueError`` naming the choices if unknown."""
+    if name not in ESTIMATORS:
+        raise ValueError(f"unknown method {name!r}; choose one of: {', '.join(sorted(ESTIMATORS))}")
+    module, _, cls = ESTIMATORS[name].partition(":")
+    return getattr(import_module(module), cls)
 
 
 def make_estimator(name: str, setup: EstimatorSetup, config: BaseModel | dict | None = None) -> Estimator:
-    """Build the registered estimator ``name``; ``ValueError`` naming the choices if unknown."""
-    if name not in ESTIMATORS:
-        raise ValueError(f"unknown method {name!r}; choose one of: {', '.join(sorted(ESTIMATORS))}")
-    return ESTIMATORS[name](setup, config)
+    """Build the registered estimator ``name`` with ``config`` (validated by its ``Config``)."""
+    return estimator_class(name)(setup, config)
 
 
 class EKFConfig(BaseModel):
@@ -147,7 +152,6 @@ class EKFConfig(BaseModel):
     initial_capacity: int = Field(64, ge=1)
 
 
-@register
 class EKFSlamEstimator(Estimator):
     """Plain EKF-SLAM over the whole map in the world frame: O(n²) per step, O(n²) memory.
 
@@ -265,7 +269,6 @@ class OdometryConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-@register
 class OdometryEstimator(Estimator):
     """Dead reckoning: the controls integrated through the motion model, no map.
 

@@ -56,6 +56,22 @@ class MotionModel:
         """``Q (q, q)``: covariance of the control noise for one step."""
         raise NotImplementedError
 
+    def relative_motion(self, u: np.ndarray, dt: float, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The step as a relative pose ``δ`` in the body frame, and its ``(3, 3)`` covariance.
+
+        Every model here is invariant to where the robot is (``f(x, u) = x ⊕ δ(u)``), so a step
+        is a between-pose measurement. The covariance is that of the tangent perturbation ``ξ``
+        in ``δ_noisy = δ ⊕ ξ`` (GTSAM's convention for ``BetweenFactorPose2``):
+        ``Σ = M V Q Vᵀ Mᵀ`` with ``V`` taken at the origin and ``M = diag(R(δθ)ᵀ, 1)``.
+        """
+        origin = np.zeros(3)
+        delta = self.predict(origin, u, dt)
+        _, V = self.jacobians(origin, u, dt)
+        c, s = math.cos(delta[2]), math.sin(delta[2])
+        M = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        MV = M @ V
+        return delta, MV @ Q @ MV.T
+
 
 def _sinc_half(a: float) -> tuple[float, float]:
     """``s(a) = sin(a/2)/(a/2)`` and ``ds/da``, accurate through ``a → 0``."""

@@ -440,3 +440,28 @@ def test_valid_constructors():
     CarModel(wheelbase=2.5, sigma_v=0.0, sigma_steer=0.0)
     RangeBearingSensor(min_range=0.0, max_range=1e-3)
     OdometryModel(default_cov=np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize(
+    "model, u",
+    [
+        (UnicycleModel(0.05, 0.02), np.array([2.0, 0.4])),
+        (CarModel(4.0, 0.3, np.radians(3.0)), np.array([3.0, 0.2])),
+        (OdometryModel(np.diag([0.01, 0.004, 0.001])), np.array([0.5, 0.1, 0.3])),
+    ],
+)
+def test_relative_motion_is_the_step_seen_from_the_body_frame_with_tangent_covariance(model, u):
+    import gtsam
+
+    dt = 0.5
+    delta, cov = model.relative_motion(u, dt, model.noise_cov(u, dt))
+    start = np.array([3.0, -1.0, 2.0])
+    np.testing.assert_allclose(geo.compose(start, delta), model.predict(start, u, dt), atol=1e-12)
+    rng = np.random.default_rng(0)
+    noise = rng.multivariate_normal(np.zeros(len(u)), model.noise_cov(u, dt) * 1e-2, size=20000)
+    measured = gtsam.Pose2(*delta)
+    xi = np.array([gtsam.Pose2.Logmap(measured.between(gtsam.Pose2(*model.predict(np.zeros(3), u + n, dt))))
+                   for n in noise])
+    expected = cov * 1e-2
+    scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))  # sampling error ~ 1% of this
+    assert np.all(np.abs(np.cov(xi.T) - expected) <= 0.04 * scale + 1e-15)
