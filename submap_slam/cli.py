@@ -52,7 +52,7 @@ def main() -> None:
 def _row(result, metrics: dict[str, float]) -> dict[str, Any]:
     return {
         "method": result.method,
-        "association": result.config.get("association", {}).get("mode", "–"),
+        "association": result.association or "–",
         **metrics,
         "step_median_ms": 1e3 * metrics["step_median"],
     }
@@ -150,7 +150,14 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
                                  param_hint="--method")
     estimator_config = dict(file_config.get("estimator", {}))
     if association:
-        estimator_config["association"] = {**estimator_config.get("association", {}), "mode": association}
+        path = estimator_class(method).association_path
+        if path is None:
+            raise click.BadParameter(f"method {method!r} has no association choice", param_hint="--association")
+        node = estimator_config
+        for name in path[:-1]:
+            node[name] = dict(node.get(name, {}))
+            node = node[name]
+        node[path[-1]] = {**node.get(path[-1], {}), "mode": association}
     world = dataset_config(dataset_spec, file_config.get("dataset"))
     estimator_config = estimator_class(method).Config.model_validate(estimator_config)
     out = io.prepare_output_dir(out_dir, overwrite)

@@ -71,6 +71,8 @@ class Estimator(ABC):
 
     name: ClassVar[str]
     Config: ClassVar[type[BaseModel]]
+    association_path: ClassVar[tuple[str, ...] | None] = None
+    """Where the association mode lives in ``Config`` (e.g. ``("association",)``); ``None``: no choice."""
 
     def __init__(self, setup: EstimatorSetup, config: BaseModel | dict | None = None):
         self.setup = setup
@@ -93,6 +95,21 @@ class Estimator(ABC):
 
     def finalize(self) -> None:
         """Called once after the last step (batch solves, final fusion). Default: nothing."""
+
+    @property
+    def association_mode(self) -> str | None:
+        """The association mode in use, read from ``association_path``."""
+        if self.association_path is None:
+            return None
+        node = self.config
+        for name in self.association_path:
+            node = getattr(node, name)
+        return node.mode
+
+    def final_labels(self, labels: np.ndarray) -> np.ndarray:
+        """Map labels returned by :meth:`process` to the labels of :meth:`landmark_map` (after
+        ``finalize``). Identity unless an estimator renames landmarks when it fuses them."""
+        return labels
 
     @abstractmethod
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
@@ -121,6 +138,8 @@ class Estimator(ABC):
 ESTIMATORS: dict[str, str] = {
     "ekf": "submap_slam.estimators:EKFSlamEstimator",
     "odometry": "submap_slam.estimators:OdometryEstimator",
+    "submap": "submap_slam.submapping:SubmapEstimator",
+    "batch": "submap_slam.fusion.batch:BatchEstimator",
 }
 """Method name → ``"module:Class"``; imported on first use, so gtsam loads only when needed."""
 
@@ -162,6 +181,7 @@ class EKFSlamEstimator(Estimator):
 
     name = "ekf"
     Config = EKFConfig
+    association_path = ("association",)
 
     def __init__(self, setup, config=None):
         super().__init__(setup, config)
@@ -180,7 +200,7 @@ class EKFSlamEstimator(Estimator):
 
     @property
     def sees_landmark_ids(self) -> bool:
-        return self.config.association.mode == "known"
+        return self.association_mode == "known"
 
     def process(self, step: Step) -> np.ndarray:
         setup = self.setup
@@ -235,11 +255,23 @@ class EKFSlamEstimator(Estimator):
             self.ekf.remove(stale)
             self.counts["pruned"] += len(stale)
 
-    def _confirmed_slots(self) -> np.ndarray:
+    def confirmed_slots(self) -> np.ndarray:
+        """Slots of the landmarks that are confirmed (all of them in known-association mode)."""
         labels = self.ekf.labels
         if self.associator.confirms_immediately:
             return np.arange(len(labels))
         return np.flatnonzero(self._sightings[labels] >= self.config.association.confirm_after)
+
+    def drop_provisional(self) -> None:
+        """Remove every unconfirmed landmark from the state (exact marginalisation)."""
+        confirmed = np.zeros(self.ekf.num_landmarks, dtype=bool)
+        confirmed[self.confirmed_slots()] = True
+        self.ekf.remove(np.flatnonzero(~confirmed))
+
+    @property
+    def labels_issued(self) -> int:
+        """How many labels the filter has given out (labels are ``0 … labels_issued − 1``)."""
+        return self._next_label
 
     def current_pose(self):
         return self.ekf.pose, self.ekf.pose_cov
@@ -248,7 +280,7 @@ class EKFSlamEstimator(Estimator):
         return np.array(self._poses), np.array(self._covs)
 
     def landmark_map(self) -> LandmarkMap:
-        slots = self._confirmed_slots()
+        slots = self.confirmed_slots()
         xy = self.ekf.landmarks()[slots] if len(slots) else np.zeros((0, 2))
         cov = self.ekf.landmark_covs(slots) if len(slots) else np.zeros((0, 2, 2))
         return LandmarkMap(self.ekf.labels[slots].copy(), xy, cov)

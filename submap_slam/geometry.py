@@ -22,6 +22,8 @@ __all__ = [
     "transform_points",
     "inverse_transform_points",
     "rotation",
+    "compose_jacobians",
+    "inverse_jacobian",
 ]
 
 
@@ -85,3 +87,21 @@ def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
 def inverse_transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Express points given in the outer frame in the frame of ``pose``."""
     return transform_points(inverse(pose), points)
+
+
+def compose_jacobians(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(∂(a ⊕ b)/∂a, ∂(a ⊕ b)/∂b)``, each ``(3, 3)``, for single poses in ``[x, y, θ]`` numbers.
+
+    So ``cov(a ⊕ b) = J_a Σ_a J_aᵀ + J_b Σ_b J_bᵀ`` for independent ``a`` and ``b``.
+    """
+    c, s = math.cos(a[2]), math.sin(a[2])
+    J_a = np.array([[1.0, 0.0, -s * b[0] - c * b[1]], [0.0, 1.0, c * b[0] - s * b[1]], [0.0, 0.0, 1.0]])
+    J_b = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return J_a, J_b
+
+
+def inverse_jacobian(a: np.ndarray) -> np.ndarray:
+    """``∂(⊖a)/∂a`` ``(3, 3)`` for a single pose in ``[x, y, θ]`` numbers."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    ux, uy = c * a[0] + s * a[1], -s * a[0] + c * a[1]  # Rᵀ t
+    return np.array([[-c, -s, -uy], [s, -c, ux], [0.0, 0.0, -1.0]])

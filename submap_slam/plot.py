@@ -76,7 +76,7 @@ def plot_results(
         plot_covariance_ellipses(ax, lm.xy, lm.cov)
         ends = result.poses[-1:, :2]
         plot_covariance_ellipses(ax, ends, result.pose_covs[-1:, :2, :2], edgecolors="tab:blue")
-        mode = result.config.get("association", {}).get("mode")
+        mode = result.association
         ax.set_title(f"{result.method}" + (f" ({mode} association)" if mode else ""))
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")

@@ -31,6 +31,7 @@ class Result:
 
     Attributes:
         method: registry name of the estimator.
+        association: its association mode (``None`` if it has no choice).
         dataset: dataset name.
         config: the estimator's resolved configuration (JSON-able).
         times: ``(K + 1,)`` s, time of every pose.
@@ -47,6 +48,7 @@ class Result:
     """
 
     method: str
+    association: str | None
     dataset: str
     config: dict[str, Any]
     times: np.ndarray
@@ -103,10 +105,11 @@ def _run(method, dataset, config, progress) -> Result:
     finalize_time = time.perf_counter() - t0
     poses, covs = estimator.trajectory()
     landmark_map = estimator.landmark_map()
-    observation_labels = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
+    observation_labels = estimator.final_labels(np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64))
     observation_ids = np.concatenate(ids) if ids else np.zeros(0, dtype=np.int64)
     return Result(
         method=estimator.name,
+        association=estimator.association_mode,
         dataset=dataset.name,
         config=estimator.config.model_dump(mode="json"),
         times=dataset.times,

@@ -291,3 +291,26 @@ def test_transform_points_respects_composition(a, b, p):
     direct = geo.transform_points(geo.compose(a, b), p)
     nested = geo.transform_points(a, geo.transform_points(b, p))
     np.testing.assert_allclose(direct, nested, rtol=0, atol=1e-8)
+
+
+@settings(max_examples=50, deadline=None)
+@given(a=st.tuples(st.floats(-100, 100), st.floats(-100, 100), st.floats(-3.1, 3.1)),
+       b=st.tuples(st.floats(-100, 100), st.floats(-100, 100), st.floats(-3.1, 3.1)))
+def test_compose_and_inverse_jacobians_match_finite_differences(a, b):
+    a, b = np.array(a), np.array(b)
+    eps = 1e-6
+
+    def numeric(f, x):
+        cols = []
+        for i in range(3):
+            d = np.zeros(3)
+            d[i] = eps
+            diff = f(x + d) - f(x - d)
+            diff[2] = geo.wrap_angle(diff[2])
+            cols.append(diff / (2 * eps))
+        return np.column_stack(cols)
+
+    J_a, J_b = geo.compose_jacobians(a, b)
+    np.testing.assert_allclose(J_a, numeric(lambda x: geo.compose(x, b), a), atol=1e-4)
+    np.testing.assert_allclose(J_b, numeric(lambda x: geo.compose(a, x), b), atol=1e-4)
+    np.testing.assert_allclose(geo.inverse_jacobian(a), numeric(geo.inverse, a), atol=1e-4)

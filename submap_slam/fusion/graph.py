@@ -1,0 +1,82 @@
+"""A factor graph that grows in batches and is solved incrementally (iSAM2) or in batch (LM)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import gtsam
+import numpy as np
+
+__all__ = ["IncrementalGraph", "world_covariance"]
+
+
+def world_covariance(theta: float, cov_body: np.ndarray) -> np.ndarray:
+    """A Pose2 marginal (body frame, GTSAM's tangent) as the covariance of ``[x, y, θ]`` numbers."""
+    c, s = np.cos(theta), np.sin(theta)
+    A = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return A @ cov_body @ A.T
+
+
+class IncrementalGraph:
+    """All factors and the current estimate; new factors and values are queued until :meth:`update`.
+
+    ``solver="isam2"`` feeds iSAM2 only the new factors and values (each key inserted once);
+    ``solver="lm"`` re-solves the whole graph with Levenberg–Marquardt from the current estimate.
+    :meth:`optimize_batch` runs LM on everything, whatever the solver.
+    """
+
+    def __init__(self, solver: Literal["isam2", "lm"] = "isam2", relinearize_threshold: float = 0.01):
+        self.solver = solver
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.estimate = gtsam.Values()
+        self._new_graph = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self.warnings: list[str] = []
+        if solver == "isam2":
+            params = gtsam.ISAM2Params()
+            params.setRelinearizeThreshold(relinearize_threshold)
+            params.relinearizeSkip = 1
+            self.isam = gtsam.ISAM2(params)
+
+    def add(self, factor: gtsam.NonlinearFactor) -> None:
+        self.graph.add(factor)
+        self._new_graph.add(factor)
+
+    def insert(self, key: int, value) -> None:
+        """Add a new variable with its initial guess (visible in :attr:`estimate` at once)."""
+        self._new_values.insert(key, value)
+        self.estimate.insert(key, value)
+
+    def exists(self, key: int) -> bool:
+        return self.estimate.exists(key)
+
+    def update(self) -> None:
+        """Solve with the queued factors and values."""
+        if self.solver == "isam2":
+            self.isam.update(self._new_graph, self._new_values)
+            self.estimate = self.isam.calculateEstimate()
+        else:
+            self.estimate = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate).optimize()
+        self._new_graph = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+
+    def optimize_batch(self, max_iterations: int = 100) -> dict[str, float]:
+        """Levenberg–Marquardt over the whole graph from the current estimate."""
+        self.update()
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(max_iterations)
+        params.setRelativeErrorTol(1e-10)
+        optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate, params)
+        initial_error = self.graph.error(self.estimate)
+        self.estimate = optimizer.optimize()
+        return {"initial_error": initial_error, "final_error": self.graph.error(self.estimate),
+                "iterations": optimizer.iterations()}
+
+    def marginals(self) -> gtsam.Marginals | None:
+        """Marginals at the current estimate; ``None``, with a warning recorded, when the graph is
+        too ill-conditioned to factorise (the caller falls back to local covariances)."""
+        try:
+            return gtsam.Marginals(self.graph, self.estimate)
+        except RuntimeError as e:
+            self.warnings.append(f"global covariances unavailable, the graph is ill-conditioned: {e}")
+            return None
