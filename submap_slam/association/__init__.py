@@ -2,12 +2,15 @@
 
 One small interface, :class:`Associator`, behind every mode; :func:`make_associator` builds the
 one named in an :class:`AssociationConfig`. Modes: ``known`` (the dataset's landmark ids) and
-``nn`` (nearest neighbour with individual-compatibility χ² gating).
+``nn`` (nearest neighbour with individual-compatibility χ² gating). Between two maps,
+:func:`~submap_slam.association.ccda.match_maps` (CCDA: the maximum clique of pairwise-consistent
+pairings) works with or without a relative-pose prior.
 """
 
 from __future__ import annotations
 
 from .base import Association, AssociationConfig, Associator
+from .ccda import CCDAConfig, MapMatch, match_maps
 from .known import KnownAssociator
 from .nn import NearestNeighbourAssociator
 
@@ -17,6 +20,9 @@ __all__ = [
     "Associator",
     "KnownAssociator",
     "NearestNeighbourAssociator",
+    "CCDAConfig",
+    "MapMatch",
+    "match_maps",
     "ASSOCIATORS",
     "make_associator",
 ]
