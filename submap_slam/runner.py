@@ -171,7 +171,7 @@ def evaluate(result: Result, dataset: Dataset, rpe_delta: int = 10) -> dict[str,
     est_xy = result.landmarks.xy[known][first]
     rmse, matched = metrics.landmark_rmse(ids, est_xy, truth.landmark_ids, truth.landmarks, aligned.alignment)
     out.update(landmark_rmse=rmse, landmarks_matched=float(matched))
-    out["pose_nees"] = float(np.nanmean(metrics.pose_nees(result.poses, result.pose_covs, truth.poses)))
+    out["pose_nees"] = _mean_defined(metrics.pose_nees(result.poses, result.pose_covs, truth.poses))
     out["landmark_nees"] = _landmark_nees(result, truth, known)
     return out
 
@@ -185,4 +185,10 @@ def _landmark_nees(result: Result, truth, known: np.ndarray) -> float:
     true_rows = np.array([row.get(int(i), -1) for i in result.landmark_truth_ids[sel].tolist()])
     sel, true_rows = sel[true_rows >= 0], true_rows[true_rows >= 0]
     errors = result.landmarks.xy[sel] - truth.landmarks[true_rows]
-    return float(np.nanmean(metrics.nees(errors, result.landmarks.cov[sel])))
+    return _mean_defined(metrics.nees(errors, result.landmarks.cov[sel]))
+
+
+def _mean_defined(values: np.ndarray) -> float:
+    """Mean of the non-NaN values; NaN (without a warning) when there are none."""
+    defined = values[~np.isnan(values)]
+    return float(defined.mean()) if len(defined) else float("nan")

@@ -37,6 +37,7 @@ from .estimators import EKFConfig, EKFSlamEstimator, Estimator, EstimatorSetup, 
 from .fusion.conversions import base_key, from_pose2, gaussian, landmark_key, robust, to_pose2
 from .fusion.factors import submap_factor
 from .fusion.graph import IncrementalGraph, world_covariance
+from .fusion.smoothing import smooth_submap_path
 from .geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points
 from .submap import ClosingPolicy, Submap
 
@@ -80,6 +81,9 @@ class SubmapConfig(BaseModel):
         solver: ``isam2`` feeds only the new factors at each closure; ``lm`` re-solves in batch.
         final_batch: a batch Levenberg–Marquardt solve of the whole graph in ``finalize``.
         covariances: compute global covariances (GTSAM marginals) in ``finalize``.
+        smooth_paths: in ``finalize``, re-solve each submap's path given the information of all
+            other submaps (:mod:`~submap_slam.fusion.smoothing`); otherwise the path is the
+            filtered local path composed with the optimised base. Needs ``covariances``.
         loop_closure: association between submaps.
     """
 
@@ -91,6 +95,7 @@ class SubmapConfig(BaseModel):
     solver: Literal["isam2", "lm"] = "isam2"
     final_batch: bool = True
     covariances: bool = True
+    smooth_paths: bool = True
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
 
 
@@ -142,6 +147,9 @@ class SubmapEstimator(Estimator):
         self.clique_sizes: list[int] = []
         self.timing = {"matching": 0.0, "fusion": 0.0, "finalize": 0.0}
         self._marginals: dict[str, Any] | None = None
+        self._paths: list[tuple[list, list]] = []  # per submap: relative motions, detections
+        self._own_factors: list[gtsam.NonlinearFactor] = []  # per submap: the factor it added
+        self._smoothed: list[tuple[np.ndarray, np.ndarray]] | None = None
         self._new_local()
 
     @property
@@ -152,6 +160,8 @@ class SubmapEstimator(Estimator):
     def _new_local(self) -> None:
         setup = EstimatorSetup(self.setup.motion, self.setup.sensor, np.zeros(3), np.zeros((3, 3)))
         self.local = EKFSlamEstimator(setup, self.config.local)
+        self._local_steps: list[tuple[np.ndarray, np.ndarray]] = []
+        self._local_detections: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._first_pose = self._pose_count
         self._steps = 0
         self._distance = 0.0
@@ -159,6 +169,8 @@ class SubmapEstimator(Estimator):
     def process(self, step):
         before = self.local.ekf.x[:2].copy()
         labels = self.local.process(step)
+        if self.config.smooth_paths:
+            self._record(step, labels)
         self._pose_count += 1
         self._steps += 1
         self._distance += float(np.hypot(*(self.local.ekf.x[:2] - before)))
@@ -167,6 +179,18 @@ class SubmapEstimator(Estimator):
         if self.config.closing.should_close(self.local.ekf.num_landmarks, self._steps, self._distance):
             self._close_submap()
         return labels
+
+    def _record(self, step, labels: np.ndarray) -> None:
+        """Keep what :meth:`_smooth` needs: the step as a relative pose, and the used detections
+        with their (local, not yet global) labels."""
+        motion = self.setup.motion
+        Q = step.control_cov if step.control_cov is not None else motion.noise_cov(step.control, step.dt)
+        self._local_steps.append(motion.relative_motion(step.control, step.dt, Q))
+        used = np.flatnonzero(labels >= 0)
+        if len(used):
+            z = np.column_stack([step.observations.range[used], step.observations.bearing[used]])
+            label = labels[used] if self.known else labels[used] + self._label_offset
+            self._local_detections.append((len(self._local_steps), z, label))
 
     def _close_submap(self) -> None:
         local = self.local
@@ -181,6 +205,7 @@ class SubmapEstimator(Estimator):
         if not self.known:
             self._label_offset += local.labels_issued
         self.submaps.append(submap)
+        self._paths.append((self._local_steps, self._local_detections))
         t0 = time.perf_counter()
         self._fuse(submap)
         self.timing["fusion"] += time.perf_counter() - t0
@@ -207,10 +232,12 @@ class SubmapEstimator(Estimator):
                 if not self.graph.exists(landmark_key(g)):
                     self.graph.insert(landmark_key(g), xy)
             keys = [landmark_key(g) for g in gids.tolist()]
-            self.graph.add(submap_factor(base_key(j), base_key(j + 1), keys, submap.state, submap.cov))
+            factor = submap_factor(base_key(j), base_key(j + 1), keys, submap.state, submap.cov)
         else:
             noise = gaussian(_tangent_cov(submap.end_pose, submap.end_cov))
-            self.graph.add(gtsam.BetweenFactorPose2(base_key(j), base_key(j + 1), to_pose2(submap.end_pose), noise))
+            factor = gtsam.BetweenFactorPose2(base_key(j), base_key(j + 1), to_pose2(submap.end_pose), noise)
+        self.graph.add(factor)
+        self._own_factors.append(factor)
         self.graph.update()
 
     def _global_ids(self, submap: Submap) -> np.ndarray:
@@ -325,7 +352,6 @@ class SubmapEstimator(Estimator):
             self.submap_graph.add_edge(i, j, rel=match.transform, cov=match.covariance, kind="loop")
             if self.config.fusion == "pose_graph":
                 self._add_loop_factor(i, j, match.transform, match.covariance)
-                continue
             for a, b in match.pairs.tolist():
                 g = self._canonical(self._gid(old, a))
                 if gids[b] < 0 and g not in used:
@@ -340,7 +366,12 @@ class SubmapEstimator(Estimator):
         return g
 
     def _merge(self, g_new: int, g_old: int) -> None:
-        """Two existing global landmarks are one object: tie them with a stiff equality factor."""
+        """Two existing global landmarks are one object: one label from now on, and in ``joint``
+        mode a stiff equality factor between their variables."""
+        if self.config.fusion == "pose_graph":
+            self._merged[g_new] = g_old
+            self.counts["landmark_merges"] += 1
+            return
         if not (self.graph.exists(landmark_key(g_new)) and self.graph.exists(landmark_key(g_old))):
             self.counts["landmark_conflicts"] += 1
             return
@@ -381,13 +412,35 @@ class SubmapEstimator(Estimator):
             self.batch_stats = self.graph.optimize_batch()
         else:
             self.graph.update()
-        self._marginals = self._global_covariances() if self.config.covariances else None
+        marginals = self.graph.marginals() if self.config.covariances else None
+        self._marginals = self._global_covariances(marginals) if marginals is not None else None
+        if marginals is not None and self.config.smooth_paths:
+            self._smoothed = [self._smooth(s, marginals) for s in self.submaps]
         self.timing["finalize"] = time.perf_counter() - t0
 
-    def _global_covariances(self) -> dict[str, Any] | None:
-        marginals = self.graph.marginals()
-        if marginals is None:
-            return None
+    def _smooth(self, submap: Submap, marginals: gtsam.Marginals) -> tuple[np.ndarray, np.ndarray]:
+        """Re-solve the submap's path with the information of all other submaps as a prior."""
+        j = submap.index
+        estimate = self.graph.estimate
+        steps, detections = self._paths[j]
+        factor = self._own_factors[j]
+        keys = list(factor.keys())
+        joint = marginals.jointMarginalInformation(gtsam.KeyVector(keys)).fullMatrix()
+        own = factor.linearize(estimate).information()
+        gid = {label: self._global_of[label] for label in submap.labels.tolist()}  # as in its factor
+        base = self._base(j)
+        if self.config.fusion == "joint":
+            landmarks = {g: estimate.atPoint2(landmark_key(g)) for g in gid.values()}
+        else:
+            landmarks = dict(zip((gid[lb] for lb in submap.labels.tolist()), transform_points(base, submap.landmarks)))
+        seen = [(t, z[keep], np.array([gid[lb] for lb in label[keep].tolist()], dtype=np.int64))
+                for t, z, label in detections
+                if (keep := np.array([lb in gid for lb in label.tolist()], dtype=bool)).any()]
+        start, _ = _compose_many(base, np.zeros((3, 3)), submap.poses, submap.pose_covs)
+        return smooth_submap_path(submap.first_pose, start, steps, seen, self.setup.sensor, landmarks,
+                                  keys, estimate, joint - own)
+
+    def _global_covariances(self, marginals: gtsam.Marginals) -> dict[str, Any]:
         bases = {}
         for i in range(len(self.submaps) + 1):
             bases[i] = world_covariance(self._base(i)[2], marginals.marginalCovariance(base_key(i)))
@@ -421,7 +474,10 @@ class SubmapEstimator(Estimator):
             local_poses, local_covs = self.local.trajectory()
             pieces.append((len(self.submaps), local_poses, local_covs))
         for i, local_poses, local_covs in pieces:
-            world, world_covs = _compose_many(self._base(i), self._base_cov(i), local_poses[1:], local_covs[1:])
+            if self._smoothed is not None and i < len(self._smoothed):
+                world, world_covs = self._smoothed[i][0][1:], self._smoothed[i][1][1:]
+            else:
+                world, world_covs = _compose_many(self._base(i), self._base_cov(i), local_poses[1:], local_covs[1:])
             poses.append(world)
             covs.append(world_covs)
         return np.concatenate(poses), np.concatenate(covs)

@@ -1,0 +1,405 @@
+"""The reference solver: the maximum-likelihood solution of the whole landmark SLAM problem.
+
+:class:`BatchEstimator` (method ``"batch"``) keeps every pose and every landmark as a GTSAM
+variable and solves the full nonlinear least-squares problem once, at :meth:`finalize`:
+
+* a prior on pose 0 from ``setup.initial_pose`` / ``initial_cov`` (a zero covariance becomes a
+  tight anchor of standard deviation ``anchor_sigma``, which fixes the gauge);
+* one ``BetweenFactorPose2(x_k, x_k+1)`` per step from ``MotionModel.relative_motion``;
+* one factor per valid detection with a known landmark id: ``BearingRangeFactor2D`` for a
+  :class:`~submap_slam.models.RangeBearingSensor`; for a :class:`~submap_slam.models.CartesianSensor`
+  (GTSAM's Python wrapper has no built-in pose-to-point factor) one Python ``CustomFactor`` per
+  *scan* holding all of its detections, so that Python factors stay few and large.
+
+It is the accuracy ceiling the other methods are measured against (DESIGN.md, "Evaluation
+conventions"): same data, known association, all information used, smoothed over the whole run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Literal
+
+import gtsam
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..estimators import Estimator, EstimatorSetup, LandmarkMap
+from ..models import CartesianSensor
+from ..stream import UNKNOWN_ID, Step
+from .conversions import from_pose2, gaussian, landmark_key, pose_key, to_pose2
+
+__all__ = ["BatchConfig", "BatchEstimator", "pose_cov_body_to_world", "pose_cov_world_to_body"]
+
+
+class BatchConfig(BaseModel):
+    """Configuration of the batch maximum-likelihood solver.
+
+    Attributes:
+        optimizer: ``"lm"`` (Levenberg–Marquardt) or ``"dogleg"`` (Powell's dogleg).
+        initialisation: where the optimiser starts. ``"odometry"``: dead reckoning for the poses
+            and each landmark from its first sighting. ``"isam2"``: first an incremental iSAM2 pass
+            over the factors in time order (each new pose predicted from iSAM2's estimate of the
+            previous one, each new landmark from its first sighting at that pose), then the batch
+            optimiser from iSAM2's estimate. Default ``"isam2"``: on a procedural world of 3000
+            landmarks and 14 000 steps, LM from dead reckoning stopped far from the optimum
+            (100 iterations, ½χ² ≈ 1e5 × the optimum's, ATE of tens of metres) while LM started
+            from iSAM2 converged to it in a few iterations; on small worlds both reach the same
+            optimum and the iSAM2 pass costs about as much as the LM iterations it saves (see the
+            module's tests and the project report for the numbers).
+        max_iterations: outer iterations of the batch optimiser.
+        relative_error_tol: stop when an iteration lowers ½χ² by less than this fraction.
+        absolute_error_tol: stop when an iteration lowers ½χ² by less than this.
+        anchor_sigma: m and rad, added in quadrature to the prior's standard deviations: with a
+            zero ``initial_cov`` this is the (tiny) prior that anchors the world frame.
+        isam2_factorization: linear solver of the iSAM2 pass; ``"qr"`` is robust to the
+            rank-deficient step covariances of (v, ω) odometry, ``"cholesky"`` is faster and safe
+            given the regularisation that :func:`~submap_slam.fusion.conversions.gaussian` applies.
+        isam2_relinearize_threshold: iSAM2 relinearises a variable whose delta exceeds this.
+        isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
+        isam2_update_every: steps whose new factors and values go into one iSAM2 update (every
+            factor and every key is still given to iSAM2 exactly once, in time order). An update
+            re-eliminates the top of the Bayes tree whatever its size, so one update per step is
+            the slowest choice: 14 000 procedural steps took 132 s one step at a time, 17 s ten
+            steps at a time, with QR.
+        covariances: compute the marginal covariance of every pose and landmark with
+            ``gtsam.Marginals`` after the solve; ``False`` leaves them NaN (faster).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    optimizer: Literal["lm", "dogleg"] = "lm"
+    initialisation: Literal["odometry", "isam2"] = "isam2"
+    max_iterations: int = Field(100, ge=1)
+    relative_error_tol: float = Field(1e-10, ge=0)
+    absolute_error_tol: float = Field(1e-9, ge=0)
+    anchor_sigma: float = Field(1e-6, gt=0)
+    isam2_factorization: Literal["cholesky", "qr"] = "qr"
+    isam2_relinearize_threshold: float = Field(0.1, gt=0)
+    isam2_relinearize_skip: int = Field(10, ge=1)
+    isam2_update_every: int = Field(10, ge=1)
+    covariances: bool = True
+
+
+def _pose_jacobian(theta: float) -> np.ndarray:
+    """``blockdiag(R(θ), 1)``: maps a body-frame tangent ``[vx, vy, ω]`` to a world ``[dx, dy, dθ]``."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def pose_cov_body_to_world(theta: float, cov_body: np.ndarray) -> np.ndarray:
+    """World-frame ``[x, y, θ]`` covariance of a pose from GTSAM's body-frame (tangent) one.
+
+    GTSAM perturbs a ``Pose2`` on the right, ``x ⊕ ξ``, so to first order the world position moves
+    by ``R(θ) ξ_xy`` and the heading by ``ξ_θ``: ``Σ_world = A Σ_body Aᵀ``, ``A = blockdiag(R(θ), 1)``.
+    """
+    A = _pose_jacobian(theta)
+    return A @ np.asarray(cov_body, dtype=float) @ A.T
+
+
+def pose_cov_world_to_body(theta: float, cov_world: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`pose_cov_body_to_world`: ``Σ_body = Aᵀ Σ_world A``."""
+    A = _pose_jacobian(theta)
+    return A.T @ np.asarray(cov_world, dtype=float) @ A
+
+
+def _cartesian_factor(noise: gtsam.noiseModel.Base, pose_k: int, keys: list[int], rows: np.ndarray, z: np.ndarray):
+    """One ``CustomFactor`` for all Cartesian detections ``z (m, 2)`` of a scan.
+
+    ``keys`` are the distinct landmark keys; ``rows[i]`` is the position in ``keys`` of detection
+    ``i``'s landmark. Error (``2m``): ``R(θ)ᵀ (l_i − p) − z_i`` stacked; ``noise`` is ``2m``-dimensional.
+    """
+    m = len(z)
+    z_flat = z.reshape(-1)
+
+    def error(factor, values, H):
+        pose = values.atPose2(pose_k)
+        c, s = math.cos(pose.theta()), math.sin(pose.theta())
+        lm = np.array([values.atPoint2(key) for key in keys])[rows]  # (m, 2)
+        d = lm - np.array([pose.x(), pose.y()])
+        q = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+        if H is not None:
+            # ∂q/∂ξ for the pose perturbed on the right by ξ = [v, ω]: [-I, (q_y, -q_x)ᵀ]
+            Hp = np.zeros((m, 2, 3))
+            Hp[:, 0, 0] = Hp[:, 1, 1] = -1.0
+            Hp[:, 0, 2] = q[:, 1]
+            Hp[:, 1, 2] = -q[:, 0]
+            H[0] = Hp.reshape(2 * m, 3)
+            Rt = np.array([[c, s], [-s, c]])
+            for j in range(len(keys)):
+                Hl = np.zeros((2 * m, 2))
+                for i in np.flatnonzero(rows == j):
+                    Hl[2 * i : 2 * i + 2] = Rt
+                H[j + 1] = Hl
+        return q.reshape(-1) - z_flat
+
+    return gtsam.CustomFactor(noise, [pose_k, *keys], error)
+
+
+class BatchEstimator(Estimator):
+    """Full smoothing and mapping: GTSAM nonlinear least squares over all poses and landmarks.
+
+    ``process`` only builds the factor graph and the dead-reckoning initial values (no
+    optimisation); ``finalize`` optimises (see :class:`BatchConfig`) and computes the marginal
+    covariances. Association is by the dataset's landmark ids (``sees_landmark_ids`` is True):
+    detections with ``UNKNOWN_ID`` are dropped and counted (``unknown_id_dropped``), non-finite or
+    non-positive-range ones rejected and counted (``invalid_observations``).
+
+    With a :class:`~submap_slam.models.CartesianSensor` a detection's ``[range, bearing]`` fields
+    carry its ``[x, y]`` in the robot frame; only non-finite detections are rejected then.
+    """
+
+    name = "batch"
+    Config = BatchConfig
+
+    def __init__(self, setup: EstimatorSetup, config: BatchConfig | dict | None = None):
+        super().__init__(setup, config)
+        sensor = setup.sensor
+        self._cartesian = isinstance(sensor, CartesianSensor)
+        R = np.asarray(sensor.R, dtype=float)
+        # BearingRangeFactor's error is ordered [bearing, range]; the sensor's R is [range, bearing].
+        self._R = R if self._cartesian else R[::-1, ::-1].copy()
+        self._measurement_noise = self._noise(self._R)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.initial = gtsam.Values()
+        pose0 = np.asarray(setup.initial_pose, dtype=float)
+        prior_cov = pose_cov_world_to_body(pose0[2], setup.initial_cov) + self.config.anchor_sigma**2 * np.eye(3)
+        self.graph.add(gtsam.PriorFactorPose2(pose_key(0), to_pose2(pose0), self._noise(prior_cov)))
+        self.initial.insert(pose_key(0), to_pose2(pose0))
+        self._deltas: list[gtsam.Pose2] = []
+        self._step_factors: list[int] = [self.graph.size()]  # graph size after the prior and after each step
+        self._step_new_landmarks: list[list[tuple[int, np.ndarray]]] = []
+        self._landmark_ids: set[int] = set()
+        self._last = to_pose2(pose0)
+        self.unknown_id_dropped = 0
+        self.observations_used = 0
+        self._solution: gtsam.Values | None = None
+        self._poses = [pose0.copy()]
+        self._pose_covs: np.ndarray | None = None
+        self._landmark_covs: dict[int, np.ndarray] = {}
+        self._diag: dict[str, Any] = {"warnings": []}
+
+    @staticmethod
+    def _noise(cov: np.ndarray) -> gtsam.noiseModel.Base:
+        """An exact (unregularised) Gaussian noise model; diagonal when ``cov`` is."""
+        cov = 0.5 * (cov + cov.T)
+        if np.count_nonzero(cov - np.diag(np.diag(cov))) == 0:
+            return gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(cov)))
+        return gtsam.noiseModel.Gaussian.Covariance(cov)
+
+    @property
+    def sees_landmark_ids(self) -> bool:
+        return True
+
+    # ------------------------------------------------------------------ streaming
+
+    def _usable(self, step: Step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices, measurements ``(k, 2)`` and ids of the valid detections with a known id."""
+        if self._cartesian:
+            obs = step.observations
+            ok = np.isfinite(obs.range) & np.isfinite(obs.bearing)
+            self.invalid_observations += int(len(ok) - np.count_nonzero(ok))
+            idx = np.flatnonzero(ok)
+            z, ids = np.column_stack([obs.range[idx], obs.bearing[idx]]), obs.landmark_id[idx]
+        else:
+            idx, z, ids = self._valid(step)
+        known = ids != UNKNOWN_ID
+        self.unknown_id_dropped += int(len(ids) - np.count_nonzero(known))
+        return idx[known], z[known], ids[known].astype(np.int64)
+
+    def process(self, step: Step) -> np.ndarray:
+        setup = self.setup
+        k = len(self._deltas)
+        Q = step.control_cov if step.control_cov is not None else setup.motion.noise_cov(step.control, step.dt)
+        delta_v, cov = setup.motion.relative_motion(np.asarray(step.control, dtype=float), step.dt, np.asarray(Q))
+        delta = to_pose2(delta_v)
+        self.graph.add(gtsam.BetweenFactorPose2(pose_key(k), pose_key(k + 1), delta, gaussian(cov)))
+        self._last = self._last.compose(delta)
+        pose = from_pose2(self._last)
+        self._poses.append(pose)
+        self._deltas.append(delta)
+        self.initial.insert(pose_key(k + 1), self._last)
+
+        labels = np.full(len(step.observations), -1, dtype=np.int64)
+        idx, z, ids = self._usable(step)
+        new = []
+        if len(ids):
+            labels[idx] = ids
+            self.observations_used += len(ids)
+            xk = pose_key(k + 1)
+            for zi, lid in zip(z, ids.tolist()):
+                if lid not in self._landmark_ids:
+                    self._landmark_ids.add(lid)
+                    new.append((lid, zi))
+                    self.initial.insert(landmark_key(lid), setup.sensor.inverse(pose, zi)[0])
+            if self._cartesian:
+                keys, rows = np.unique(ids, return_inverse=True)
+                noise = self._noise(np.kron(np.eye(len(ids)), self._R))
+                self.graph.add(_cartesian_factor(noise, xk, [landmark_key(int(i)) for i in keys], rows, z))
+            else:
+                for (r, b), lid in zip(z.tolist(), ids.tolist()):
+                    self.graph.add(
+                        gtsam.BearingRangeFactor2D(xk, landmark_key(lid), gtsam.Rot2.fromAngle(b), r, self._measurement_noise)
+                    )
+        self._step_new_landmarks.append(new)
+        self._step_factors.append(self.graph.size())
+        return labels
+
+    # ------------------------------------------------------------------ solving
+
+    def _isam2_estimate(self) -> gtsam.Values:
+        """Incremental iSAM2 over the factors in time order, each key inserted once."""
+        cfg = self.config
+        params = gtsam.ISAM2Params()
+        params.setFactorization("QR" if cfg.isam2_factorization == "qr" else "CHOLESKY")
+        params.setRelinearizeThreshold(cfg.isam2_relinearize_threshold)
+        params.relinearizeSkip = cfg.isam2_relinearize_skip
+        isam = gtsam.ISAM2(params)
+        sensor = self.setup.sensor
+        graph = self.graph
+        factors = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        for i in range(self._step_factors[0]):
+            factors.push_back(graph.at(i))
+        values.insert(pose_key(0), self.initial.atPose2(pose_key(0)))
+        isam.update(factors, values)
+        pose = isam.calculateEstimatePose2(pose_key(0))
+        n_steps, chunk = len(self._deltas), cfg.isam2_update_every
+        for k0 in range(0, n_steps, chunk):
+            k1 = min(k0 + chunk, n_steps)
+            factors = gtsam.NonlinearFactorGraph()
+            values = gtsam.Values()
+            for i in range(self._step_factors[k0], self._step_factors[k1]):
+                factors.push_back(graph.at(i))
+            for k in range(k0, k1):
+                # new poses predicted from iSAM2's latest estimate, not from the drifting dead reckoning
+                pose = pose.compose(self._deltas[k])
+                values.insert(pose_key(k + 1), pose)
+                p = from_pose2(pose)
+                for lid, z in self._step_new_landmarks[k]:
+                    values.insert(landmark_key(lid), sensor.inverse(p, z)[0])
+            isam.update(factors, values)
+            pose = isam.calculateEstimatePose2(pose_key(k1))
+        return isam.calculateBestEstimate()
+
+    def _optimise(self, start: gtsam.Values) -> tuple[gtsam.Values, int]:
+        cfg = self.config
+        if cfg.optimizer == "dogleg":
+            params = gtsam.DoglegParams()
+        else:
+            params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(cfg.max_iterations)
+        params.setRelativeErrorTol(cfg.relative_error_tol)
+        params.setAbsoluteErrorTol(cfg.absolute_error_tol)
+        if cfg.optimizer == "dogleg":
+            optimizer = gtsam.DoglegOptimizer(self.graph, start, params)
+        else:
+            optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, start, params)
+        result = optimizer.optimize()
+        return result, int(optimizer.iterations())
+
+    def finalize(self) -> None:
+        cfg = self.config
+        diag = self._diag
+        warnings: list[str] = diag["warnings"]
+        diag.update(
+            initialisation=cfg.initialisation,
+            optimizer=cfg.optimizer,
+            factors=int(self.graph.size()),
+            poses=len(self._poses),
+            landmarks=len(self._landmark_ids),
+            odometry_error=float(self.graph.error(self.initial)),
+        )
+        start, used = self.initial, "odometry"
+        t0 = time.perf_counter()
+        if cfg.initialisation == "isam2":
+            try:
+                start, used = self._isam2_estimate(), "isam2"
+            except RuntimeError as exc:  # IndeterminantLinearSystem and friends
+                warnings.append(f"iSAM2 initialisation failed ({exc}); started from odometry")
+        diag["initialisation_time"] = time.perf_counter() - t0
+        diag["initialisation_used"] = used
+        diag["initial_error"] = float(self.graph.error(start))
+        t0 = time.perf_counter()
+        try:
+            solution, iterations = self._optimise(start)
+        except RuntimeError as exc:
+            warnings.append(f"{cfg.optimizer} optimisation failed ({exc}); kept the initial estimate")
+            solution, iterations = start, 0
+        diag["optimisation_time"] = time.perf_counter() - t0
+        diag["iterations"] = iterations
+        diag["final_error"] = float(self.graph.error(solution))
+        self._solution = solution
+        self._poses = list(gtsam.utilities.extractPose2(solution))
+        t0 = time.perf_counter()
+        self._compute_covariances(solution)
+        diag["covariance_time"] = time.perf_counter() - t0
+
+    def _compute_covariances(self, solution: gtsam.Values) -> None:
+        n = len(self._poses)
+        self._pose_covs = np.full((n, 3, 3), np.nan)
+        self._landmark_covs = {}
+        if not self.config.covariances:
+            return
+        warnings = self._diag["warnings"]
+        try:
+            marginals = gtsam.Marginals(self.graph, solution)
+            self._read_marginals(marginals, solution)
+            self._diag["covariance_method"] = "marginals"
+            return
+        except RuntimeError as exc:
+            warnings.append(f"Marginals (Cholesky) failed: {exc}")
+        try:  # iSAM2 with QR factorisation, relinearisation off: marginals of the same linearisation
+            params = gtsam.ISAM2Params()
+            params.setFactorization("QR")
+            params.enableRelinearization = False
+            isam = gtsam.ISAM2(params)
+            isam.update(self.graph, solution)
+            self._read_marginals(isam, solution)
+            self._diag["covariance_method"] = "isam2-qr"
+            return
+        except RuntimeError as exc:
+            warnings.append(f"QR marginals failed: {exc}; covariances are NaN")
+        self._pose_covs = np.full((n, 3, 3), np.nan)
+        self._landmark_covs = {}
+        self._diag["covariance_method"] = "none"
+
+    def _read_marginals(self, marginals, solution: gtsam.Values) -> None:
+        covs = np.empty((len(self._poses), 3, 3))
+        for k, pose in enumerate(self._poses):
+            covs[k] = pose_cov_body_to_world(pose[2], marginals.marginalCovariance(pose_key(k)))
+        landmark_covs = {lid: np.array(marginals.marginalCovariance(landmark_key(lid))) for lid in sorted(self._landmark_ids)}
+        self._pose_covs, self._landmark_covs = covs, landmark_covs
+
+    # ------------------------------------------------------------------ reading
+
+    def current_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        poses, covs = self.trajectory()
+        return poses[-1].copy(), covs[-1].copy()
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        poses = np.array(self._poses, dtype=float).reshape(-1, 3)
+        if self._pose_covs is None:
+            return poses, np.full((len(poses), 3, 3), np.nan)
+        return poses, self._pose_covs.copy()
+
+    def landmark_map(self) -> LandmarkMap:
+        ids = np.array(sorted(self._landmark_ids), dtype=np.int64)
+        values = self._solution if self._solution is not None else self.initial
+        xy = np.array([values.atPoint2(landmark_key(int(i))) for i in ids], dtype=float).reshape(-1, 2)
+        nan = np.full((2, 2), np.nan)
+        cov = np.array([self._landmark_covs.get(int(i), nan) for i in ids], dtype=float).reshape(-1, 2, 2)
+        return LandmarkMap(ids, xy, cov)
+
+    @property
+    def solution(self) -> gtsam.Values | None:
+        """The optimised GTSAM values (``None`` before :meth:`finalize`)."""
+        return self._solution
+
+    def diagnostics(self) -> dict[str, Any]:
+        d = super().diagnostics()
+        d["unknown_id_dropped"] = self.unknown_id_dropped
+        d["observations_used"] = self.observations_used
+        d.update({k: (list(v) if isinstance(v, list) else v) for k, v in self._diag.items()})
+        return d

@@ -1,0 +1,367 @@
+"""The batch maximum-likelihood reference solver (method ``"batch"``).
+
+Known optima (a hand-solved linear case, noise-free data), stationarity and agreement with a graph
+built directly with gtsam, accuracy against the EKF, χ² consistency of the Marginals covariances
+(which checks the body → world conversion), the conversion on analytic cases, bad input.
+"""
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from submap_slam import metrics
+from submap_slam.datasets import load_dataset
+from submap_slam.estimators import EstimatorSetup, make_estimator
+from submap_slam.fusion import batch as batch_module
+from submap_slam.fusion.batch import BatchEstimator, pose_cov_body_to_world, pose_cov_world_to_body
+from submap_slam.fusion.conversions import REGULARISATION, from_pose2, gaussian, landmark_key, pose_key, to_pose2
+from submap_slam.models import CarModel, CartesianSensor, OdometryModel, RangeBearingSensor
+from submap_slam.runner import evaluate, run
+from submap_slam.stream import UNKNOWN_ID, Observations, Step
+
+ANCHOR = 1e-6  # the default anchor_sigma
+
+
+def _setup(motion, sensor, pose0=(0.0, 0.0, 0.0), cov0=None):
+    return EstimatorSetup(motion, sensor, np.array(pose0, dtype=float), np.zeros((3, 3)) if cov0 is None else cov0)
+
+
+def _obs(z, ids):
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    return Observations(z[:, 0].copy(), z[:, 1].copy(), np.asarray(ids, dtype=np.int64))
+
+
+def _solve(setup, steps, config=None):
+    est = BatchEstimator(setup, config)
+    labels = [est.process(s) for s in steps]
+    est.finalize()
+    return est, labels
+
+
+@pytest.fixture(scope="module")
+def toolbox0():
+    return load_dataset("sim:toolbox", 0)
+
+
+@pytest.fixture(scope="module")
+def toolbox0_batch(toolbox0):
+    est = BatchEstimator(EstimatorSetup.from_dataset(toolbox0), {"initialisation": "odometry"})
+    for step in toolbox0.steps:
+        est.process(step)
+    est.finalize()
+    return est
+
+
+# --------------------------------------------------------------------------- known optima
+
+
+@pytest.mark.parametrize("sensor", [RangeBearingSensor(0.2, 0.01, max_range=100), CartesianSensor(0.2, 0.1, max_range=100)])
+def test_one_dimensional_corridor_equals_the_hand_solved_linear_least_squares(sensor):
+    """Robot and landmarks on the x axis, controls [dx, 0, 0], detections straight ahead.
+
+    The problem is symmetric under y → −y, θ → −θ, so the optimum has y = θ = 0 and the bearing
+    (or lateral) residuals vanish; what remains is linear in the x's: a prior x0 = 0, odometry
+    x_{k+1} − x_k = u_k and ranges l_j − x_k = r. Its weighted least squares is the optimum.
+    """
+    rng = np.random.default_rng(3)
+    sx = 0.3
+    motion = OdometryModel(default_cov=np.diag([sx**2, 0.1**2, 0.05**2]))
+    K, landmarks = 6, np.array([14.0, 17.0, 25.0])
+    true_x = np.arange(K + 1) * 2.0
+    u = np.diff(true_x) + rng.normal(0, sx, K)
+    s_r = math.sqrt(sensor.R[0, 0])
+    steps, rows, rhs, w = [], [], [], []
+    n = K + 1 + len(landmarks)
+    for k in range(K):
+        seen = [j for j in range(3) if (k + j) % 2 == 0]
+        r = landmarks[seen] - true_x[k + 1] + rng.normal(0, s_r, len(seen))
+        steps.append(Step(float(k + 1), 1.0, np.array([u[k], 0.0, 0.0]), _obs(np.column_stack([r, np.zeros(len(r))]), seen)))
+        row = np.zeros(n); row[k + 1], row[k] = 1.0, -1.0
+        rows.append(row); rhs.append(u[k]); w.append(1.0 / (sx**2 + REGULARISATION))
+        for j, rj in zip(seen, r):
+            row = np.zeros(n); row[K + 1 + j], row[k + 1] = 1.0, -1.0
+            rows.append(row); rhs.append(rj); w.append(1.0 / s_r**2)
+    row = np.zeros(n); row[0] = 1.0
+    rows.append(row); rhs.append(0.0); w.append(1.0 / ANCHOR**2)
+    A, b, sw = np.array(rows), np.array(rhs), np.sqrt(np.array(w))
+    x_hat = np.linalg.lstsq(A * sw[:, None], b * sw, rcond=None)[0]
+    half_chi2 = 0.5 * np.sum((sw * (A @ x_hat - b)) ** 2)
+
+    est, _ = _solve(_setup(motion, sensor), steps)
+    poses, _ = est.trajectory()
+    lm = est.landmark_map()
+    np.testing.assert_allclose(poses[:, 0], x_hat[: K + 1], atol=1e-9)
+    np.testing.assert_allclose(poses[:, 1:], 0.0, atol=1e-9)
+    np.testing.assert_array_equal(lm.labels, [0, 1, 2])
+    np.testing.assert_allclose(lm.xy[:, 0], x_hat[K + 1 :], atol=1e-9)
+    np.testing.assert_allclose(lm.xy[:, 1], 0.0, atol=1e-9)
+    d = est.diagnostics()
+    assert d["final_error"] == pytest.approx(half_chi2, rel=1e-9)
+    assert d["odometry_error"] > 2 * d["final_error"]  # dead reckoning was not the optimum
+
+
+@pytest.mark.parametrize("sensor", [RangeBearingSensor(0.1, 0.01, max_range=100), CartesianSensor(0.1, 0.1, max_range=100)])
+@pytest.mark.parametrize("initialisation", ["odometry", "isam2"])
+def test_noise_free_data_give_the_truth_with_zero_error(sensor, initialisation):
+    motion = CarModel(wheelbase=2.0)
+    rng = np.random.default_rng(1)
+    landmarks = rng.uniform(-15, 15, (8, 2))
+    pose = np.array([1.0, -2.0, 0.4])
+    truth, steps = [pose], []
+    for k in range(60):
+        u = np.array([3.0, 0.3 * math.sin(0.1 * k)])
+        pose = motion.predict(pose, u, 0.2)
+        truth.append(pose)
+        seen = np.flatnonzero(rng.random(8) < 0.4)
+        steps.append(Step(0.2 * (k + 1), 0.2, u, _obs(sensor.observe(pose, landmarks[seen]), seen)))
+    est, _ = _solve(_setup(motion, sensor, truth[0]), steps, {"initialisation": initialisation})
+    poses, covs = est.trajectory()
+    np.testing.assert_allclose(poses, np.array(truth), atol=1e-8)
+    lm = est.landmark_map()
+    np.testing.assert_allclose(lm.xy, landmarks[lm.labels], atol=1e-8)
+    assert est.diagnostics()["final_error"] < 1e-12
+    assert np.all(np.isfinite(covs)) and np.all(np.isfinite(lm.cov))
+
+
+def test_cartesian_factor_jacobians_match_finite_differences():
+    sensor = CartesianSensor(0.2, 0.3)
+    est = BatchEstimator(_setup(OdometryModel(), sensor))
+    step = Step(1.0, 1.0, np.array([1.0, 0.5, 0.3]), _obs([[4.0, 1.0], [2.0, -3.0], [4.1, 0.9]], [5, 2, 5]))
+    est.process(step)
+    factor = est.graph.at(est.graph.size() - 1)
+    values = gtsam.Values()
+    values.insert(pose_key(1), gtsam.Pose2(0.7, -0.4, 1.1))
+    values.insert(landmark_key(5), np.array([3.0, 2.0]))
+    values.insert(landmark_key(2), np.array([-1.0, 4.0]))
+    jac = factor.linearize(values)
+    A, _ = jac.jacobian()  # whitened [A | b] over the factor's keys
+    numeric = []
+    eps = 1e-6
+    for key, dim in zip(factor.keys(), [3, 2, 2]):
+        for i in range(dim):
+            plus, minus = gtsam.Values(values), gtsam.Values(values)
+            d = np.zeros(dim); d[i] = eps
+            if dim == 3:
+                plus.update(key, values.atPose2(key).retract(d)); minus.update(key, values.atPose2(key).retract(-d))
+            else:
+                plus.update(key, values.atPoint2(key) + d); minus.update(key, values.atPoint2(key) - d)
+            numeric.append((factor.whitenedError(plus) - factor.whitenedError(minus)) / (2 * eps))
+    np.testing.assert_allclose(A, np.array(numeric).T, atol=1e-6)
+    # and the error is the Cartesian model's
+    e = factor.unwhitenedError(values)
+    pose = from_pose2(values.atPose2(pose_key(1)))
+    expected = sensor.observe(pose, np.array([[3.0, 2.0], [-1.0, 4.0], [3.0, 2.0]])) - step.observations.z
+    np.testing.assert_allclose(e, expected.reshape(-1), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- the ML solution
+
+
+def _independent_graph(dataset):
+    """The same problem written directly with gtsam, from the dataset (the project's step noise
+    convention: ``relative_motion`` regularised by ``conversions.gaussian``)."""
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorPose2(pose_key(0), to_pose2(dataset.initial_pose), gtsam.noiseModel.Isotropic.Sigma(3, ANCHOR)))
+    s = dataset.sensor
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([s.sigma_bearing, s.sigma_range]))
+    for k, step in enumerate(dataset.steps):
+        delta, cov = dataset.motion.relative_motion(step.control, step.dt, dataset.motion.noise_cov(step.control, step.dt))
+        graph.add(gtsam.BetweenFactorPose2(pose_key(k), pose_key(k + 1), to_pose2(delta), gaussian(cov)))
+        obs = step.observations
+        for r, b, i in zip(obs.range, obs.bearing, obs.landmark_id):
+            graph.add(gtsam.BearingRangeFactor2D(pose_key(k + 1), landmark_key(int(i)), gtsam.Rot2(b), r, noise))
+    return graph
+
+
+def _lm(graph, values):
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-12)
+    params.setAbsoluteErrorTol(0.0)
+    params.setMaxIterations(200)
+    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+
+
+def test_solution_is_a_stationary_point_and_matches_an_independent_gtsam_construction(toolbox0, toolbox0_batch):
+    est, truth = toolbox0_batch, toolbox0.truth
+    d = est.diagnostics()
+    assert d["final_error"] < 0.1 * d["initial_error"]
+    assert d["factors"] == 1 + len(toolbox0.steps) + toolbox0.num_observations
+    assert d["poses"] == len(toolbox0.steps) + 1 and d["landmarks"] == len(np.unique(np.concatenate([s.observations.landmark_id for s in toolbox0.steps])))
+    # re-optimising from the solution does not lower the error
+    again = _lm(est.graph, est.solution)
+    assert est.graph.error(again) > d["final_error"] * (1 - 1e-6)
+    # an independent graph, started from the truth, reaches the same optimum
+    graph = _independent_graph(toolbox0)
+    start = gtsam.Values()
+    for k, pose in enumerate(truth.poses):
+        start.insert(pose_key(k), to_pose2(pose))
+    for i in est.landmark_map().labels:
+        start.insert(landmark_key(int(i)), truth.landmarks[i])
+    reference = _lm(graph, start)
+    assert graph.error(reference) == pytest.approx(d["final_error"], rel=1e-6)
+    assert graph.error(est.solution) == pytest.approx(d["final_error"], rel=1e-9)  # same objective
+    poses, _ = est.trajectory()
+    np.testing.assert_allclose(poses[:, :2], gtsam.utilities.extractPose2(reference)[:, :2], atol=1e-6)
+    np.testing.assert_allclose(est.landmark_map().xy, gtsam.utilities.extractPoint2(reference), atol=1e-6)
+
+
+def test_every_initialisation_and_optimizer_reaches_the_same_optimum(toolbox0, toolbox0_batch):
+    reference = toolbox0_batch.diagnostics()["final_error"]
+    poses_ref, _ = toolbox0_batch.trajectory()
+    for config in ({"initialisation": "isam2"}, {"initialisation": "odometry", "optimizer": "dogleg"}):
+        result = run("batch", toolbox0, {**config, "covariances": False})
+        assert result.diagnostics["initialisation_used"] == config["initialisation"]
+        assert result.diagnostics["final_error"] == pytest.approx(reference, rel=1e-8)
+        np.testing.assert_allclose(result.poses[:, :2], poses_ref[:, :2], atol=1e-5)
+        assert np.all(np.isnan(result.pose_covs))
+
+
+def test_batch_is_more_accurate_than_the_ekf_and_far_better_than_odometry():
+    for seed in range(3):
+        dataset = load_dataset("sim:toolbox", seed)
+        batch = evaluate(run("batch", dataset, {"covariances": False, "initialisation": "odometry"}), dataset)
+        ekf = evaluate(run("ekf", dataset, {"association": {"mode": "known"}}), dataset)
+        odometry = evaluate(run("odometry", dataset), dataset)
+        assert batch["ate"] <= ekf["ate"]
+        assert batch["landmark_rmse"] <= ekf["landmark_rmse"]
+        assert batch["ate"] < 0.1 * odometry["ate"]
+
+
+# --------------------------------------------------------------------------- consistency
+
+RUNS = 10
+
+
+def test_pose_and_landmark_anees_lie_in_the_chi2_band():
+    """ANEES over 10 independent runs, per pose (and per landmark).
+
+    The NEES of one smoothed trajectory is strongly correlated from pose to pose, so pooling
+    every pose of every run as independent would give a band far too narrow. Across runs the
+    errors are independent, so at each pose ``RUNS · ANEES ~ χ²(3 · RUNS)``: the test is exact per
+    pose, and a consistent solver has about 95 % of its poses inside the band, and a time-average
+    near 3. An error in the body → world conversion of the Marginals (the heading rotates the
+    position block) breaks both.
+    """
+    pose_nees, landmark_nees = [], []
+    for seed in range(RUNS):
+        dataset = load_dataset("sim:toolbox", seed)
+        result = run("batch", dataset, {"initialisation": "odometry"})
+        pose_nees.append(metrics.pose_nees(result.poses, result.pose_covs, dataset.truth.poses))
+        lm = result.landmarks
+        landmark_nees.append(metrics.nees(lm.xy - dataset.truth.landmarks[lm.labels], lm.cov))
+    anees = metrics.anees(np.array(pose_nees))[1:]  # pose 0 is the anchor
+    lo, hi = metrics.anees_bounds(RUNS, 3)
+    assert lo < np.mean(anees) < hi
+    assert np.mean((anees > lo) & (anees < hi)) > 0.85
+    lm_anees = metrics.anees(np.array(landmark_nees))
+    lo, hi = metrics.anees_bounds(RUNS, 2)
+    assert lo < np.mean(lm_anees) < hi
+    assert np.mean((lm_anees > lo) & (lm_anees < hi)) > 0.8
+
+
+def test_single_step_world_covariance_equals_propagated_control_noise():
+    """From an anchored pose with heading 0.7 rad, one car step: Σ_world(x1) = V Q Vᵀ (plus the
+    tiny anchor and the 1e-7 regularisation, which the orthogonal conversion leaves isotropic)."""
+    motion = CarModel(wheelbase=2.5, sigma_v=0.4, sigma_steer=0.1)
+    pose0 = np.array([3.0, -1.0, 0.7])
+    u, dt = np.array([2.0, 0.25]), 1.0
+    est, _ = _solve(_setup(motion, RangeBearingSensor(), pose0), [Step(1.0, dt, u)])
+    poses, covs = est.trajectory()
+    G, V = motion.jacobians(pose0, u, dt)
+    expected = V @ motion.noise_cov(u, dt) @ V.T + REGULARISATION * np.eye(3)
+    np.testing.assert_allclose(poses[1], motion.predict(pose0, u, dt), atol=1e-12)
+    np.testing.assert_allclose(covs[1], expected, atol=1e-9)
+    np.testing.assert_allclose(covs[0], ANCHOR**2 * np.eye(3), atol=1e-15)
+    # the body-frame marginal is different (rotated): the conversion is not a no-op here
+    body = pose_cov_world_to_body(poses[1, 2], covs[1])
+    assert np.abs(body - covs[1]).max() > 1e-3
+    np.testing.assert_allclose(pose_cov_body_to_world(poses[1, 2], body), covs[1], atol=1e-15)
+
+
+def test_odometry_chain_covariances_equal_dead_reckoning_propagation():
+    """Without landmarks the optimum is dead reckoning and its marginals are G P Gᵀ + V Q Vᵀ
+    propagated step by step, including a non-zero, correlated, initial covariance."""
+    Q = np.array([[0.04, 0.01, 0.0], [0.01, 0.02, 0.003], [0.0, 0.003, 0.01]])
+    motion = OdometryModel(default_cov=Q)
+    cov0 = np.array([[0.5, 0.1, 0.02], [0.1, 0.3, -0.01], [0.02, -0.01, 0.05]])
+    setup = _setup(motion, RangeBearingSensor(), (2.0, 1.0, -2.5), cov0)
+    rng = np.random.default_rng(0)
+    steps = [Step(float(k + 1), 1.0, np.array([1.0, 0.2, 0.3]) + rng.normal(0, 0.1, 3)) for k in range(15)]
+    est, _ = _solve(setup, steps)
+    odo = make_estimator("odometry", setup)
+    for s in steps:
+        odo.process(s)
+    poses, covs = est.trajectory()
+    ref_poses, ref_covs = odo.trajectory()
+    np.testing.assert_allclose(poses, ref_poses, atol=1e-9)
+    np.testing.assert_allclose(covs, ref_covs, rtol=1e-4, atol=1e-5)
+
+
+# --------------------------------------------------------------------------- input and failures
+
+
+def test_unknown_ids_are_dropped_and_invalid_detections_rejected():
+    sensor = RangeBearingSensor()
+    est = BatchEstimator(_setup(OdometryModel(), sensor))
+    z = [[5.0, 0.1], [np.nan, 0.2], [4.0, -0.3], [-1.0, 0.0], [6.0, np.inf], [3.0, 1.0]]
+    ids = [1, 2, UNKNOWN_ID, 3, 4, 7]
+    labels = est.process(Step(1.0, 1.0, np.array([1.0, 0.0, 0.0]), _obs(z, ids)))
+    np.testing.assert_array_equal(labels, [1, -1, -1, -1, -1, 7])
+    est.process(Step(2.0, 1.0, np.array([1.0, 0.0, 0.0]), _obs([[4.0, 0.1]], [UNKNOWN_ID])))
+    est.finalize()
+    d = est.diagnostics()
+    assert d["invalid_observations"] == 3 and d["unknown_id_dropped"] == 2 and d["observations_used"] == 2
+    assert d["factors"] == 1 + 2 + 2
+    np.testing.assert_array_equal(est.landmark_map().labels, [1, 7])
+    assert np.all(np.isfinite(est.landmark_map().xy)) and np.all(np.isfinite(est.trajectory()[0]))
+
+
+def test_trajectory_before_finalize_is_dead_reckoning_with_nan_covariances(toolbox0):
+    setup = EstimatorSetup.from_dataset(toolbox0)
+    est = make_estimator("batch", setup)
+    assert est.sees_landmark_ids
+    odo = make_estimator("odometry", setup)
+    for step in toolbox0.steps[:200]:
+        est.process(step)
+        odo.process(step)
+    poses, covs = est.trajectory()
+    np.testing.assert_allclose(poses, odo.trajectory()[0], atol=1e-9)
+    assert np.all(np.isnan(covs)) and np.all(np.isnan(est.landmark_map().cov))
+    np.testing.assert_allclose(est.current_pose()[0], poses[-1])
+    est.finalize()
+    pose, cov = est.current_pose()
+    np.testing.assert_allclose(pose, est.trajectory()[0][-1])
+    assert np.all(np.isfinite(cov))
+
+
+def test_config_is_validated():
+    with pytest.raises(ValidationError):
+        BatchEstimator(_setup(OdometryModel(), RangeBearingSensor()), {"optimiser": "lm"})
+    with pytest.raises(ValidationError):
+        BatchEstimator(_setup(OdometryModel(), RangeBearingSensor()), {"initialisation": "truth"})
+
+
+def test_failing_marginals_fall_back_to_qr_then_to_nan(monkeypatch, toolbox0):
+    steps = toolbox0.steps[:400]
+    setup = EstimatorSetup.from_dataset(toolbox0)
+    est, _ = _solve(setup, steps)
+    _, reference = est.trajectory()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("Indeterminant linear system (simulated)")
+
+    monkeypatch.setattr(batch_module.gtsam, "Marginals", broken)
+    est, _ = _solve(setup, steps)
+    d = est.diagnostics()
+    assert d["covariance_method"] == "isam2-qr" and "simulated" in d["warnings"][0]
+    np.testing.assert_allclose(est.trajectory()[1], reference, rtol=1e-6, atol=1e-12)
+    monkeypatch.setattr(batch_module.gtsam, "ISAM2", broken)
+    est, _ = _solve(setup, steps, {"initialisation": "isam2"})
+    d = est.diagnostics()
+    assert d["covariance_method"] == "none" and d["initialisation_used"] == "odometry"
+    assert len(d["warnings"]) == 3
+    assert np.all(np.isnan(est.trajectory()[1])) and np.all(np.isnan(est.landmark_map().cov))
+    assert np.isfinite(d["final_error"])

@@ -1,0 +1,94 @@
+"""Submap SLAM against the batch optimum, the plain EKF and itself (known ids vs CCDA)."""
+
+import numpy as np
+import pytest
+
+from submap_slam import metrics
+from submap_slam.datasets import ProceduralWorldConfig, ToolboxWorldConfig, simulate
+from submap_slam.estimators import EstimatorSetup, make_estimator
+from submap_slam.runner import evaluate, run
+
+KNOWN = {"local": {"association": {"mode": "known"}}, "closing": {"max_landmarks": 12}}
+CCDA = {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 12}}
+
+
+@pytest.fixture(scope="module")
+def two_loops():
+    """The toolbox world driven twice around: the second lap closes loops with the first."""
+    return simulate(ToolboxWorldConfig(loops=2), seed=3)
+
+
+@pytest.fixture(scope="module")
+def batch_optimum(two_loops):
+    return evaluate(run("batch", two_loops), two_loops)
+
+
+def test_every_step_and_detection_is_used_in_exactly_one_submap(two_loops):
+    estimator = make_estimator("submap", EstimatorSetup.from_dataset(two_loops), KNOWN)
+    for step in two_loops.steps:
+        estimator.process(step)
+    estimator.finalize()
+    submaps = estimator.submaps
+    assert len(submaps) > 5
+    # the chain of local paths covers the run with no gap and no overlap
+    assert submaps[0].first_pose == 0
+    for a, b in zip(submaps, submaps[1:]):
+        assert b.first_pose == a.first_pose + len(a.poses) - 1
+    assert submaps[-1].first_pose + len(submaps[-1].poses) - 1 == len(two_loops.steps)
+    # each submap starts at its own origin with zero covariance, and respects the bound
+    for s in submaps:
+        assert np.array_equal(s.poses[0], np.zeros(3)) and not s.pose_covs[0].any()
+        assert len(s.labels) <= 12 + 8  # closed at the first scan that reaches 12
+    used = sum(estimator.counts[k] for k in ("local_matched", "local_new", "local_rejected"))
+    assert used == sum(len(s.observations) for s in two_loops.steps) - estimator.invalid_observations
+    poses, covs = estimator.trajectory()
+    assert poses.shape == (len(two_loops.steps) + 1, 3) and covs.shape == (len(poses), 3, 3)
+
+
+@pytest.mark.parametrize("fusion, path_bound, map_bound", [("joint", 1.25, 1.25), ("pose_graph", 2.0, 3.0)])
+def test_known_association_accuracy_relative_to_the_batch_optimum(two_loops, batch_optimum, fusion, path_bound, map_bound):
+    """Joint fusion keeps all the information and reaches the optimum; the pose graph keeps
+    only relative poses between submaps and its map is each submap's map moved by its base."""
+    result = evaluate(run("submap", two_loops, {**KNOWN, "fusion": fusion}), two_loops)
+    assert result["ate"] <= path_bound * batch_optimum["ate"]
+    assert result["landmark_rmse"] <= map_bound * batch_optimum["landmark_rmse"]
+
+
+def test_ccda_finds_the_loop_closures_and_matches_known_association(two_loops, batch_optimum):
+    known = run("submap", two_loops, KNOWN)
+    ccda = run("submap", two_loops, CCDA)
+    assert ccda.diagnostics["loop_accepted"] >= 5
+    scores = evaluate(ccda, two_loops)
+    assert scores["ate"] <= 1.25 * batch_optimum["ate"]
+    # CCDA right ⇒ the same global map as with the ids: one landmark per true landmark, each
+    # where the known-association run put it within its uncertainty (the NN gates drop a few
+    # ambiguous detections the ids keep, so the two are not identical), and the same accuracy.
+    assert scores["landmarks"] == scores["landmarks_matched"] == len(known.landmarks)
+    known_at = {i: (xy, np.sqrt(np.trace(c))) for i, xy, c in zip(known.landmarks.labels.tolist(), known.landmarks.xy, known.landmarks.cov)}
+    offsets = np.array([np.hypot(*(xy - known_at[t][0])) / known_at[t][1]
+                        for xy, t in zip(ccda.landmarks.xy, ccda.landmark_truth_ids.tolist())])
+    assert np.all(offsets < 1.5)
+    reference = evaluate(known, two_loops)
+    assert scores["ate"] <= 1.15 * reference["ate"]
+    assert scores["landmark_rmse"] <= 1.15 * reference["landmark_rmse"]
+
+
+def test_beats_the_plain_ekf_on_a_large_loop_world():
+    """A road lattice of blocks, driven for long: the plain EKF drifts and turns overconfident."""
+    dataset = simulate(ProceduralWorldConfig(n_landmarks=60, n_steps=6000, observe_every=2), seed=1)
+    ekf = evaluate(run("ekf", dataset, {"association": {"mode": "known"}}), dataset)
+    submap = evaluate(run("submap", dataset, {"local": {"association": {"mode": "known"}}}), dataset)
+    assert submap["ate"] < 0.7 * ekf["ate"]
+
+
+def test_final_global_estimate_is_consistent_over_a_monte_carlo():
+    runs = 10
+    nees = []
+    for seed in range(runs):
+        dataset = simulate(ToolboxWorldConfig(), seed=seed)
+        result = run("submap", dataset, KNOWN)
+        nees.append(metrics.pose_nees(result.poses, result.pose_covs, dataset.truth.poses))
+    anees = metrics.anees(np.array(nees))
+    lo, hi = metrics.anees_bounds(runs, 3)
+    assert lo < np.nanmean(anees) < hi
+    assert np.nanmean((anees > lo) & (anees < hi)) > 0.8
