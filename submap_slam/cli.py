@@ -73,10 +73,12 @@ def _save_figure(fig, path: Path) -> None:
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 @_user_errors
 def demo(out_dir: Path, seed: int, overwrite: bool, quiet: bool) -> None:
-    """Simulate the classic toolbox world and compare the methods on it (no downloads).
+    """Simulate the classic toolbox world, driven twice around, and compare the methods on it.
 
-    Prints a table (method, ATE, landmark RMSE, NEES, time) and writes demo.png: truth,
-    odometry, estimates and maps with 95% ellipses.
+    Dead reckoning, the plain EKF and submap SLAM (12-landmark submaps fused by GTSAM, loops
+    closed by CCDA), all with unknown association, and the batch optimum with the ids. No
+    downloads. Prints a table (method, ATE, landmark RMSE, NEES, time) and writes demo.png:
+    truth, odometry, estimates, maps with 95% ellipses, submap frames and loop closures.
     """
     import matplotlib
 
@@ -88,14 +90,19 @@ def demo(out_dir: Path, seed: int, overwrite: bool, quiet: bool) -> None:
     from .tables import markdown_table
 
     out = io.prepare_output_dir(out_dir, overwrite)
-    dataset = load_dataset("sim:toolbox", seed)
-    runs = [("odometry", {}), ("ekf", {"association": {"mode": "known"}}), ("ekf", {"association": {"mode": "nn"}})]
+    dataset = load_dataset("sim:toolbox", seed, {"loops": 2})
+    runs = [
+        ("odometry", {}),
+        ("ekf", {"association": {"mode": "nn"}}),
+        ("submap", {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 12}}),
+        ("batch", {}),
+    ]
     results = [run(method, dataset, config, progress=not quiet) for method, config in runs]
     rows = [_row(r, evaluate(r, dataset)) for r in results]
     table = markdown_table(rows, RESULT_COLUMNS)
     (out / "results.md").write_text(table + "\n")
     io.write_json(out / "results.json", {"dataset": dataset.name, "seed": seed, "results": rows})
-    fig = plot_results(dataset, results[1:], odometry=results[0].poses, title=f"{dataset.name}, seed {seed}")
+    fig = plot_results(dataset, results[1:3], odometry=results[0].poses, title=f"{dataset.name}, seed {seed}")
     _save_figure(fig, out / "demo.png")
     if not quiet:
         click.echo(f"{dataset.name}: {len(dataset.steps)} steps, {len(dataset.truth.landmarks)} landmarks, "

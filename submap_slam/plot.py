@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from .runner import Result
     from .stream import Dataset
 
-__all__ = ["plot_trajectory", "plot_landmarks", "plot_covariance_ellipses", "plot_results"]
+__all__ = ["plot_trajectory", "plot_landmarks", "plot_covariance_ellipses", "plot_submap_graph", "plot_results"]
 
 
 def plot_trajectory(ax: "Axes", poses: np.ndarray, **style) -> "Axes":
@@ -56,6 +56,17 @@ def plot_covariance_ellipses(
     return ax
 
 
+def plot_submap_graph(ax: "Axes", bases: np.ndarray, loop_edges: np.ndarray, arrow: float = 6.0) -> "Axes":
+    """Draw submap base frames ``(n, 3)`` as arrows of length ``arrow`` m along their x axes, and
+    loop-closure edges ``(L, 2)`` (pairs of base indices) as dashed lines between the bases."""
+    ax.quiver(bases[:, 0], bases[:, 1], np.cos(bases[:, 2]), np.sin(bases[:, 2]), color="tab:green",
+              angles="xy", scale_units="xy", scale=1.0 / arrow, width=0.004, label="submap frames")
+    for n, (i, j) in enumerate(loop_edges.tolist()):
+        ax.plot(bases[[i, j], 0], bases[[i, j], 1], color="tab:purple", ls=":", lw=1.0,
+                label="loop closures" if n == 0 else None)
+    return ax
+
+
 def plot_results(
     dataset: "Dataset", results: list["Result"], odometry: np.ndarray | None = None, title: str | None = None
 ) -> "Figure":
@@ -74,6 +85,8 @@ def plot_results(
         lm = result.landmarks
         plot_landmarks(ax, lm.xy, marker=".", c="tab:red", s=12, label="estimated landmarks")
         plot_covariance_ellipses(ax, lm.xy, lm.cov)
+        if "submap_bases" in result.diagnostics:
+            plot_submap_graph(ax, result.diagnostics["submap_bases"], result.diagnostics["loop_edges"])
         ends = result.poses[-1:, :2]
         plot_covariance_ellipses(ax, ends, result.pose_covs[-1:, :2, :2], edgecolors="tab:blue")
         mode = result.association
@@ -82,7 +95,8 @@ def plot_results(
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(loc="best", fontsize=8)
+    for ax in axes[0]:
+        ax.legend(loc="best", fontsize=7)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

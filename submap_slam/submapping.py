@@ -530,6 +530,8 @@ class SubmapEstimator(Estimator):
         d["warnings"] = "; ".join(self.graph.warnings)
         for key, value in getattr(self, "batch_stats", {}).items():
             d[f"batch_{key}"] = value
+        d["submap_bases"], edges = self.submap_frames()
+        d["loop_edges"] = np.array([(u, v) for u, v, kind in edges if kind == "loop"], dtype=np.int64).reshape(-1, 2)
         return d
 
     def submap_frames(self) -> tuple[np.ndarray, list[tuple[int, int, str]]]:

@@ -15,14 +15,15 @@ def cli():
     return CliRunner()
 
 
-def test_demo_writes_the_table_and_the_figure_and_ekf_beats_odometry(cli, tmp_path):
+def test_demo_writes_the_table_and_the_figure_and_submaps_reach_the_optimum(cli, tmp_path):
     out = tmp_path / "demo"
     result = cli.invoke(main, ["demo", "--out", str(out), "--quiet"])
     assert result.exit_code == 0, result.output
     assert (out / "demo.png").stat().st_size > 10_000
-    rows = {(r["method"], r["association"]): r for r in json.loads((out / "results.json").read_text())["results"]}
-    assert set(rows) == {("odometry", "–"), ("ekf", "known"), ("ekf", "nn")}
-    assert rows[("ekf", "known")]["ate"] < 0.3 * rows[("odometry", "–")]["ate"]
+    rows = {r["method"]: r for r in json.loads((out / "results.json").read_text())["results"]}
+    assert set(rows) == {"odometry", "ekf", "submap", "batch"}
+    assert rows["ekf"]["ate"] < 0.3 * rows["odometry"]["ate"]
+    assert rows["submap"]["ate"] < min(rows["ekf"]["ate"], 1.25 * rows["batch"]["ate"])
     assert "landmark RMSE" in (out / "results.md").read_text()
 
 
