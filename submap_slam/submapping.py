@@ -22,6 +22,7 @@ within the uncertainty of their relative pose, composed along the submap graph (
 from __future__ import annotations
 
 import time
+import warnings
 from collections import Counter
 from typing import Any, ClassVar, Literal
 
@@ -413,7 +414,12 @@ class SubmapEstimator(Estimator):
         else:
             self.graph.update()
         marginals = self.graph.marginals() if self.config.covariances else None
-        self._marginals = self._global_covariances(marginals) if marginals is not None else None
+        if marginals is not None:
+            self._marginals = self._global_covariances(marginals)
+        elif self.config.covariances:
+            warnings.warn(f"submap SLAM: {self.graph.warnings[-1]}; base covariances are composed along the "
+                          "submap graph instead, landmark covariances are not available", RuntimeWarning, stacklevel=2)
+            self._marginals = {"bases": self._chain_base_covariances(), "landmarks": {}}
         if marginals is not None and self.config.smooth_paths:
             self._smoothed = [self._smooth(s, marginals) for s in self.submaps]
         self.timing["finalize"] = time.perf_counter() - t0
@@ -439,6 +445,15 @@ class SubmapEstimator(Estimator):
         start, _ = _compose_many(base, np.zeros((3, 3)), submap.poses, submap.pose_covs)
         return smooth_submap_path(submap.first_pose, start, steps, seen, self.setup.sensor, landmarks,
                                   keys, estimate, joint - own)
+
+    def _chain_base_covariances(self) -> dict[int, np.ndarray]:
+        """World covariances of the bases composed from the start along the submap graph."""
+        start, start_cov = np.asarray(self.setup.initial_pose, float), np.asarray(self.setup.initial_cov, float)
+        out = {}
+        for i, (rel, rel_cov) in self._relative_priors(0).items():
+            J_a, J_b = compose_jacobians(start, rel)
+            out[i] = J_a @ start_cov @ J_a.T + J_b @ rel_cov @ J_b.T
+        return out
 
     def _global_covariances(self, marginals: gtsam.Marginals) -> dict[str, Any]:
         bases = {}
@@ -486,7 +501,7 @@ class SubmapEstimator(Estimator):
         if self.config.fusion == "joint":
             gids = sorted({self._canonical(g) for g in self._global_of.values()})
             xy = np.array([self.graph.estimate.atPoint2(landmark_key(g)) for g in gids]).reshape(-1, 2)
-            if self._marginals is not None:
+            if self._marginals is not None and self._marginals["landmarks"]:
                 cov = np.array([self._marginals["landmarks"][g] for g in gids]).reshape(-1, 2, 2)
             else:
                 cov = np.full((len(gids), 2, 2), np.nan)

@@ -92,3 +92,39 @@ def test_final_global_estimate_is_consistent_over_a_monte_carlo():
     lo, hi = metrics.anees_bounds(runs, 3)
     assert lo < np.nanmean(anees) < hi
     assert np.nanmean((anees > lo) & (anees < hi)) > 0.8
+
+
+def test_smoothed_path_and_covariances_agree_with_the_batch_marginals(two_loops):
+    """Each submap path is re-solved with the other submaps' information as a prior: poses and
+    covariances should match the full problem's (to first order; the local EKF linearises at
+    filtered states, so not exactly)."""
+    submap = run("submap", two_loops, KNOWN)
+    batch = run("batch", two_loops)
+    later = slice(50, None)  # the first poses are anchored: covariances near zero
+    sigma_ratio = np.sqrt(np.trace(submap.pose_covs[later, :2, :2], axis1=1, axis2=2)
+                          / np.trace(batch.pose_covs[later, :2, :2], axis1=1, axis2=2))
+    assert np.all((sigma_ratio > 0.85) & (sigma_ratio < 1.15))
+    offset = np.hypot(*(submap.poses[later, :2] - batch.poses[later, :2]).T)
+    sigma = np.sqrt(np.trace(batch.pose_covs[later, :2, :2], axis1=1, axis2=2))
+    assert np.all(offset < 0.5 * sigma)
+    order = np.argsort(batch.landmarks.labels)
+    assert np.array_equal(np.sort(submap.landmarks.labels), batch.landmarks.labels[order])
+    landmark_ratio = np.sqrt(np.trace(submap.landmarks.cov, axis1=1, axis2=2)
+                             / np.trace(batch.landmarks.cov[order], axis1=1, axis2=2))
+    assert np.all((landmark_ratio > 0.85) & (landmark_ratio < 1.15))
+
+
+def test_without_global_marginals_it_warns_and_falls_back_to_chained_covariances(monkeypatch):
+    from submap_slam.fusion.graph import IncrementalGraph
+
+    def failing(self):
+        self.warnings.append("global covariances unavailable, the graph is ill-conditioned: test")
+        return None
+
+    monkeypatch.setattr(IncrementalGraph, "marginals", failing)
+    dataset = simulate(ToolboxWorldConfig(), seed=0)
+    with pytest.warns(RuntimeWarning, match="composed along the submap graph"):
+        result = run("submap", dataset, KNOWN)
+    scores = evaluate(result, dataset)
+    assert np.all(np.isfinite(result.pose_covs)) and scores["ate"] < 0.5
+    assert 0.5 < scores["pose_nees"] < 6.0  # dead-reckoned between bases: rough, not wild

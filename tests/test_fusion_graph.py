@@ -1,0 +1,41 @@
+"""The incremental graph: iSAM2 and batch agree, and missing covariances are reported, not raised."""
+
+import gtsam
+import numpy as np
+
+from submap_slam.fusion.conversions import base_key, gaussian, to_pose2
+from submap_slam.fusion.graph import IncrementalGraph, world_covariance
+
+
+def chain(graph: IncrementalGraph, n: int, with_prior: bool = True):
+    if with_prior:
+        graph.add(gtsam.PriorFactorPose2(base_key(0), gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+    graph.insert(base_key(0), gtsam.Pose2())
+    for i in range(n):
+        step = np.array([1.0, 0.0, 0.1])
+        graph.add(gtsam.BetweenFactorPose2(base_key(i), base_key(i + 1), to_pose2(step), gaussian(np.eye(3) * 0.01)))
+        graph.insert(base_key(i + 1), to_pose2(step * (i + 1.3)))
+        graph.update()
+
+
+def test_isam2_and_batch_reach_the_same_estimate():
+    a, b = IncrementalGraph("isam2"), IncrementalGraph("lm")
+    chain(a, 5)
+    chain(b, 5)
+    a.optimize_batch()
+    for i in range(6):
+        pa, pb = a.estimate.atPose2(base_key(i)), b.estimate.atPose2(base_key(i))
+        assert pa.equals(pb, 1e-6)
+
+
+def test_marginals_of_a_graph_without_gauge_are_reported_missing():
+    graph = IncrementalGraph("lm")
+    chain(graph, 3, with_prior=False)
+    assert graph.marginals() is None
+    assert "ill-conditioned" in graph.warnings[0]
+
+
+def test_world_covariance_rotates_the_body_frame_marginal():
+    body = np.diag([4.0, 1.0, 0.5])
+    world = world_covariance(np.pi / 2, body)
+    np.testing.assert_allclose(world, np.diag([1.0, 4.0, 0.5]), atol=1e-12)
