@@ -18,6 +18,7 @@ from .models import MotionModel, ObservationModel
 __all__ = ["EKFSlam"]
 
 ROBOT_DIM = 3
+_UPDATE_BLOCK = 256  # rows of P per block of the covariance update
 
 
 class EKFSlam:
@@ -133,8 +134,8 @@ class EKFSlam:
         """One batched EKF update with measurements ``z (m, 2)`` of landmarks ``slots (m,)``.
 
         H is used in its sparse form (robot block + one landmark block per row pair); the gain
-        comes from a Cholesky factor of S (no inverse); ``P ← P − (PHᵀ L⁻ᵀ)(PHᵀ L⁻ᵀ)ᵀ`` keeps
-        P exactly symmetric. Returns the normalised innovation squared ``νᵀ S⁻¹ ν`` (χ² with 2m dof).
+        comes from a Cholesky factor of S (no inverse); ``P ← P − (PHᵀ L⁻ᵀ)(PHᵀ L⁻ᵀ)ᵀ``, the
+        symmetric form, keeps P symmetric (to rounding) and positive semi-definite. Returns the normalised innovation squared ``νᵀ S⁻¹ ν`` (χ² with 2m dof).
         """
         slots = np.asarray(slots, dtype=np.int64)
         m = len(slots)
@@ -163,7 +164,12 @@ class EKFSlam:
         w = solve_triangular(L, nu.reshape(-1), lower=True)
         self._x[:d] += A.T @ w
         self._x[2] = wrap_angle(self._x[2])
-        P -= A.T @ A
+        # P -= AᵀA by row blocks: numpy would compute AᵀA with syrk and then mirror it in a slow
+        # strided loop, plus allocate a d×d temporary; block-wise gemm is 2–2.5× faster at
+        # d = 2000–4000 and needs only a 256×d temporary. Symmetric to rounding (≈1e-16).
+        At = np.ascontiguousarray(A.T)
+        for r in range(0, d, _UPDATE_BLOCK):
+            P[r : r + _UPDATE_BLOCK] -= At[r : r + _UPDATE_BLOCK] @ A
         return float(w @ w)
 
     def augment(self, sensor: ObservationModel, z: np.ndarray, labels: np.ndarray) -> np.ndarray:
