@@ -94,15 +94,20 @@ def _run(method, dataset, config, progress) -> Result:
     show_ids = estimator.sees_landmark_ids
     step_times = np.empty(len(dataset.steps))
     labels, ids = [], []
-    for k, step in enumerate(tqdm(dataset.steps, desc=f"{estimator.name} on {dataset.name}", unit="step", disable=not progress, leave=False)):
+    bar = tqdm(total=len(dataset.steps), desc=f"{estimator.name} on {dataset.name}", unit="step",
+               disable=not progress, leave=False)
+    for k, step in enumerate(dataset.steps):
         fed = step if show_ids else step.without_ids()
         t0 = time.perf_counter()
         labels.append(estimator.process(fed))
         step_times[k] = time.perf_counter() - t0
         ids.append(step.observations.landmark_id)
+        bar.update()
+    bar.set_postfix_str("finalising (global solve, covariances)")
     t0 = time.perf_counter()
     estimator.finalize()
     finalize_time = time.perf_counter() - t0
+    bar.close()
     poses, covs = estimator.trajectory()
     landmark_map = estimator.landmark_map()
     observation_labels = estimator.final_labels(np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64))
