@@ -24,26 +24,32 @@ def dense_jacobian_update(x, P, H, nu, R):
     return x + K @ nu, (np.eye(len(x)) - K @ H) @ P
 
 
-def test_update_equals_dense_textbook_update():
-    rng = np.random.default_rng(1)
-    ekf = random_filter(rng)
-    sensor = RangeBearingSensor(0.2, 0.02)
+def reference_update(ekf, sensor, slots, z):
+    """The dense update of ``ekf`` with ``z`` of ``slots``: ``(x, P, H, ν, R)``, ``ekf`` untouched."""
     x0, P0 = ekf.x.copy(), ekf.P.copy()
-    slots = np.array([4, 1, 3])
     lm = x0[3:].reshape(-1, 2)[slots]
-    z = sensor.observe(x0, lm) + rng.normal(0, 0.1, (3, 2))
-    H = np.zeros((6, ekf.dim))
+    H = np.zeros((2 * len(slots), ekf.dim))
     H_p, H_l = sensor.jacobians(x0, lm)
     for j, s in enumerate(slots):
         H[2 * j : 2 * j + 2, :3] = H_p[j]
         H[2 * j : 2 * j + 2, 3 + 2 * s : 5 + 2 * s] = H_l[j]
     nu = sensor.residual(z, sensor.observe(x0, lm)).reshape(-1)
-    x_ref, P_ref = dense_jacobian_update(x0, P0, H, nu, np.kron(np.eye(3), sensor.R))
+    R = np.kron(np.eye(len(slots)), sensor.R)
+    return (*dense_jacobian_update(x0, P0, H, nu, R), H, nu, R)
+
+
+def test_update_equals_dense_textbook_update():
+    rng = np.random.default_rng(1)
+    ekf = random_filter(rng)
+    sensor = RangeBearingSensor(0.2, 0.02)
+    slots = np.array([4, 1, 3])
+    z = sensor.observe(ekf.x, ekf.x[3:].reshape(-1, 2)[slots]) + rng.normal(0, 0.1, (3, 2))
+    P0 = ekf.P.copy()
+    x_ref, P_ref, H, nu, R = reference_update(ekf, sensor, slots, z)
     nis = ekf.update(sensor, slots, z)
     np.testing.assert_allclose(ekf.x, x_ref, atol=1e-10)
     np.testing.assert_allclose(ekf.P, P_ref, atol=1e-10)
-    S = H @ P0 @ H.T + np.kron(np.eye(3), sensor.R)
-    assert nis == pytest.approx(nu @ np.linalg.solve(S, nu))
+    assert nis == pytest.approx(nu @ np.linalg.solve(H @ P0 @ H.T + R, nu))
     assert np.abs(ekf.P - ekf.P.T).max() <= 1e-14 * np.abs(ekf.P).max(), "the update must keep P symmetric"
 
 
@@ -174,17 +180,9 @@ def test_blocked_covariance_update_on_a_large_state():
     rng = np.random.default_rng(7)
     ekf = random_filter(rng, n_landmarks=300)
     sensor = RangeBearingSensor(0.2, 0.02)
-    x0, P0 = ekf.x.copy(), ekf.P.copy()
     slots = np.array([0, 150, 299])
-    lm = x0[3:].reshape(-1, 2)[slots]
-    z = sensor.observe(x0, lm) + rng.normal(0, 0.05, (3, 2))
-    H = np.zeros((6, ekf.dim))
-    H_p, H_l = sensor.jacobians(x0, lm)
-    for j, s in enumerate(slots):
-        H[2 * j : 2 * j + 2, :3] = H_p[j]
-        H[2 * j : 2 * j + 2, 3 + 2 * s : 5 + 2 * s] = H_l[j]
-    nu = sensor.residual(z, sensor.observe(x0, lm)).reshape(-1)
-    x_ref, P_ref = dense_jacobian_update(x0, P0, H, nu, np.kron(np.eye(3), sensor.R))
+    z = sensor.observe(ekf.x, ekf.x[3:].reshape(-1, 2)[slots]) + rng.normal(0, 0.05, (3, 2))
+    x_ref, P_ref, *_ = reference_update(ekf, sensor, slots, z)
     ekf.update(sensor, slots, z)
     np.testing.assert_allclose(ekf.x, x_ref, atol=1e-9)
     np.testing.assert_allclose(ekf.P, P_ref, atol=1e-9)
