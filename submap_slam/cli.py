@@ -139,7 +139,7 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
     resolved configuration, usable as --config) and map.png.
     """
     from . import io
-    from .datasets import dataset_config, simulate
+    from .datasets import build_dataset, dataset_config
     from .estimators import ESTIMATORS, estimator_class
     from .runner import evaluate, run
     from .tables import markdown_table
@@ -168,7 +168,7 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
     world = dataset_config(dataset_spec, file_config.get("dataset"))
     estimator_config = estimator_class(method).Config.model_validate(estimator_config)
     out = io.prepare_output_dir(out_dir, overwrite)
-    dataset = simulate(world, seed)
+    dataset = build_dataset(world, seed)
     result = run(method, dataset, estimator_config, progress=not quiet)
     metrics = evaluate(result, dataset)
     io.write_tum(out / "trajectory.tum", result.times, result.poses)

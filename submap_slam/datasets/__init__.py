@@ -21,6 +21,7 @@ from .toolbox import default_world, load_toolbox_world
 __all__ = [
     "DATASET_KINDS",
     "dataset_config",
+    "build_dataset",
     "load_dataset",
     "data_dir",
     "simulate",
@@ -56,7 +57,8 @@ DATASET_KINDS: dict[str, Callable[[str, dict[str, Any]], BaseModel]] = {
     "sim": _sim_config,
     "toolbox": _toolbox_file_config,
 }
-"""Dataset kind → function ``(arg, options) → validated configuration``."""
+"""Dataset kind → function ``(arg, options) → validated configuration``. A file format's
+configuration has a ``load() → Dataset`` method; a simulator's is passed to :func:`simulate`."""
 
 
 def _split(spec: str) -> tuple[str, str]:
@@ -72,6 +74,13 @@ def dataset_config(spec: str, options: dict[str, Any] | None = None) -> BaseMode
     return DATASET_KINDS[kind](arg, dict(options or {}))
 
 
+def build_dataset(config: BaseModel, seed: int = 0) -> Dataset:
+    """The dataset a validated configuration describes: a file loader's config has ``load()``;
+    a simulator config is simulated with ``seed``."""
+    load = getattr(config, "load", None)
+    return load() if callable(load) else simulate(config, seed)
+
+
 def load_dataset(spec: str, seed: int = 0, options: dict[str, Any] | None = None) -> Dataset:
     """Build the dataset named by ``spec`` (``KIND:ARG``); simulated ones use ``seed``."""
-    return simulate(dataset_config(spec, options), seed)
+    return build_dataset(dataset_config(spec, options), seed)
