@@ -68,7 +68,7 @@ class LoopClosureConfig(BaseModel):
     robust_kernel: Literal["huber", "cauchy", "dcs", "gm"] | None = "huber"
     kernel_threshold: float = Field(1.345, gt=0)
     min_shared: int = Field(3, ge=2)
-    consecutive_confidence: float = Field(0.99, gt=0, lt=1)
+    consecutive_confidence: float = Field(0.999, gt=0, lt=1)
     ccda: CCDAConfig = Field(default_factory=CCDAConfig)
 
 
