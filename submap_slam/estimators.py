@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .association import AssociationConfig, make_associator
 from .ekf import EKFSlam
-from .models import MotionModel, RangeBearingSensor
+from .models import MotionModel, ObservationModel
 from .stream import Dataset, Step
 
 __all__ = [
@@ -39,7 +39,7 @@ class EstimatorSetup:
     """What an estimator may know before the first step: models and the start, no truth."""
 
     motion: MotionModel
-    sensor: RangeBearingSensor
+    sensor: ObservationModel
     initial_pose: np.ndarray
     initial_cov: np.ndarray
 
@@ -126,13 +126,15 @@ class Estimator(ABC):
     def _valid(self, step: Step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Indices, measurements ``(k, 2)`` and ids of the usable detections of ``step``.
 
-        Detections with a non-finite value or a non-positive range are rejected and counted.
+        Detections the sensor model calls invalid (non-finite; for range-bearing, a non-positive
+        range) are rejected and counted.
         """
         obs = step.observations
-        ok = np.isfinite(obs.range) & np.isfinite(obs.bearing) & (obs.range > 0)
+        z = np.column_stack([obs.range, obs.bearing])
+        ok = self.setup.sensor.is_valid(z)
         self.invalid_observations += int(len(ok) - np.count_nonzero(ok))
         idx = np.flatnonzero(ok)
-        return idx, np.column_stack([obs.range[idx], obs.bearing[idx]]), obs.landmark_id[idx]
+        return idx, z[idx], obs.landmark_id[idx]
 
 
 ESTIMATORS: dict[str, str] = {

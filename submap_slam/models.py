@@ -254,6 +254,11 @@ class RangeBearingSensor:
         return inside
 
     @staticmethod
+    def is_valid(z: np.ndarray) -> np.ndarray:
+        """``(k,)`` bool: finite measurements ``(k, 2)`` with a positive range."""
+        return np.isfinite(z).all(axis=1) & (z[:, 0] > 0)
+
+    @staticmethod
     def residual(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
         """``z − z_hat`` over the last axis ``[r, β]``, the bearing difference wrapped."""
         nu = np.asarray(z, dtype=float) - z_hat
@@ -340,6 +345,11 @@ class CartesianSensor:
         return np.hypot(z[:, 0], z[:, 1]) <= self.max_range
 
     @staticmethod
+    def is_valid(z: np.ndarray) -> np.ndarray:
+        """``(k,)`` bool: finite measurements ``(k, 2)`` (a point may lie anywhere around the robot)."""
+        return np.isfinite(z).all(axis=1)
+
+    @staticmethod
     def residual(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
         return np.asarray(z, dtype=float) - z_hat
 
@@ -383,4 +393,4 @@ class CartesianSensor:
 
 ObservationModel = RangeBearingSensor | CartesianSensor
 """Any landmark observation model: ``observe``, ``jacobians``, ``inverse``, ``inverse_jacobians``,
-``residual``, ``R``, ``max_range``, ``in_view``, all on ``(k, 2)`` measurements."""
+``residual``, ``is_valid``, ``R``, ``max_range``, ``in_view``, all on ``(k, 2)`` measurements."""

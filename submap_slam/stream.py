@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .models import MotionModel, RangeBearingSensor
+from .models import MotionModel, ObservationModel
 
 __all__ = ["Observations", "Step", "GroundTruth", "Dataset", "UNKNOWN_ID"]
 
@@ -96,7 +96,7 @@ class Dataset:
     Attributes:
         name: human-readable name, used in tables and file names.
         motion: motion model of ``Step.control``.
-        sensor: range-bearing sensor model (noise ``R``, maximum range).
+        sensor: observation model (range-bearing or Cartesian point; noise ``R``, maximum range).
         initial_pose: ``(3,)`` pose 0 in the world frame; estimators start there with
             ``initial_cov``.
         initial_cov: ``(3, 3)``; zeros anchor the world frame at the start.
@@ -107,7 +107,7 @@ class Dataset:
 
     name: str
     motion: MotionModel
-    sensor: RangeBearingSensor
+    sensor: ObservationModel
     initial_pose: np.ndarray
     steps: list[Step]
     truth: GroundTruth | None = None

@@ -2,7 +2,8 @@
 
 ``load_dataset("sim:toolbox", seed=0)`` simulates the built-in toolbox world;
 ``sim:procedural`` a large road-lattice world; ``toolbox:PATH.mat`` simulates the toolbox
-scenario on a classic toolbox world file. ``options`` are the fields of the matching
+scenario on a classic toolbox world file; ``isam:PATH`` reads an iSAM text log (Victoria
+Park); ``mrclam:DIR#N`` reads robot N of a UTIAS MRCLAM dataset. ``options`` are the fields of the matching
 simulator configuration (validated; errors name the field).
 """
 
@@ -15,6 +16,8 @@ from typing import Any, Callable
 from pydantic import BaseModel
 
 from ..stream import Dataset
+from .isam_text import isam_kind
+from .mrclam import mrclam_kind
 from .simulator import ProceduralWorldConfig, SensorConfig, ToolboxWorldConfig, simulate
 from .toolbox import default_world, load_toolbox_world
 
@@ -56,6 +59,8 @@ def _toolbox_file_config(arg: str, options: dict[str, Any]) -> BaseModel:
 DATASET_KINDS: dict[str, Callable[[str, dict[str, Any]], BaseModel]] = {
     "sim": _sim_config,
     "toolbox": _toolbox_file_config,
+    "isam": isam_kind,
+    "mrclam": mrclam_kind,
 }
 """Dataset kind → function ``(arg, options) → validated configuration``. A file format's
 configuration has a ``load() → Dataset`` method; a simulator's is passed to :func:`simulate`."""

@@ -1,0 +1,215 @@
+"""Line-by-line reading of whitespace-separated text logs, with errors that say where.
+
+The text loaders (:mod:`~submap_slam.datasets.isam_text`, :mod:`~submap_slam.datasets.mrclam`)
+stream their files one line at a time through :func:`records` (a file is never read whole), and
+convert fields with :func:`numbers` / :func:`integer`. Every problem with the input raises a
+:class:`DataFileError` whose message starts with ``path:line:`` and says what was expected, e.g.::
+
+    Robot1_Odometry.dat:17: expected 3 columns (t v omega), got 4
+
+Conventions shared by the loaders:
+
+* blank lines and lines whose first non-blank character is ``#`` are skipped (headers, comments);
+* fields are separated by any whitespace (spaces, tabs; ``\\r\\n`` line ends are accepted);
+* numbers must be finite: ``nan`` and ``inf`` are errors, not data;
+* a record type a loader does not know is skipped and counted by :class:`SkippedRecords`, which
+  warns once per file with the count of each type and the line of its first occurrence.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+__all__ = [
+    "DataFileError",
+    "records",
+    "numbers",
+    "integer",
+    "check_time_order",
+    "SkippedRecords",
+    "resolve_data_path",
+]
+
+_SHOWN = 80  # characters of an offending line quoted in a message
+
+
+class DataFileError(ValueError):
+    """Malformed input: ``str(err)`` is ``"path:line: message"`` (``"path: message"`` if no line).
+
+    Attributes:
+        path: the file.
+        line: 1-based line number, ``None`` for a problem of the whole file.
+        message: what is wrong and what was expected.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], line: int | None, message: str) -> None:
+        self.path = Path(path)
+        self.line = line
+        self.message = message
+        where = f"{self.path}:{line}" if line is not None else f"{self.path}"
+        super().__init__(f"{where}: {message}")
+
+
+def _quote(tokens: Sequence[str]) -> str:
+    text = " ".join(tokens)
+    return repr(text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "...")
+
+
+def records(path: str | os.PathLike[str], comment: str = "#") -> Iterator[tuple[int, list[str]]]:
+    """Stream the data lines of a text file as ``(line number, whitespace-split tokens)``.
+
+    Blank lines and comment lines (first non-blank character ``comment``) are skipped; line
+    numbers count every line, so they match an editor's. The file is read lazily, one line at a
+    time: a generator over a file of any size holds one line in memory.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        DataFileError: a line is not valid UTF-8 text (e.g. a binary file).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"data file not found: {path}")
+    with open(path, "rb") as f:
+        for lineno, raw in enumerate(f, start=1):
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as err:
+                raise DataFileError(
+                    path, lineno, f"not UTF-8 text ({err.reason} at byte {err.start}); expected a text data file"
+                ) from None
+            tokens = line.split()
+            if not tokens or tokens[0].startswith(comment):
+                continue
+            yield lineno, tokens
+
+
+def numbers(
+    path: str | os.PathLike[str],
+    lineno: int,
+    tokens: Sequence[str],
+    names: Sequence[str],
+    record: str = "",
+) -> list[float]:
+    """``tokens`` as finite floats, exactly one per name.
+
+    Args:
+        path, lineno: where the tokens came from (for the message).
+        tokens: the fields to convert.
+        names: the expected fields, in order; their number is the expected column count.
+        record: the record's name for the message (e.g. ``"ODOMETRY"``); empty for plain tables.
+
+    Raises:
+        DataFileError: too few or too many columns, a field that is not a number, or NaN/inf.
+    """
+    if len(tokens) == len(names):  # fast path: every field a finite number
+        try:
+            out = [float(t) for t in tokens]
+        except ValueError:
+            pass
+        else:
+            if all(map(math.isfinite, out)):
+                return out
+    what = f"{record} " if record else ""
+    if len(tokens) != len(names):
+        got = "missing" if len(tokens) < len(names) else "extra"
+        raise DataFileError(
+            path,
+            lineno,
+            f"{what}expected {len(names)} columns ({' '.join(names)}), got {len(tokens)} ({got} columns): {_quote(tokens)}",
+        )
+    out = []
+    for i, (token, name) in enumerate(zip(tokens, names), start=1):
+        try:
+            value = float(token)
+        except ValueError:
+            raise DataFileError(path, lineno, f"{what}column {i} ({name}) is {token!r}; expected a number") from None
+        if not math.isfinite(value):
+            raise DataFileError(path, lineno, f"{what}column {i} ({name}) is {token!r}; expected a finite number")
+        out.append(value)
+    return out
+
+
+def integer(path: str | os.PathLike[str], lineno: int, value: float | str, name: str, record: str = "") -> int:
+    """An integer field (an id, a barcode) from its token or its already-parsed float.
+
+    ``"7"`` and ``7.0`` are accepted; ``"7.5"`` is an error naming the field.
+    """
+    what = f"{record} " if record else ""
+    if isinstance(value, str):
+        try:
+            return int(value)
+        except ValueError:
+            try:
+                value = float(value)
+            except ValueError:
+                raise DataFileError(path, lineno, f"{what}{name} is {value!r}; expected an integer") from None
+    value = float(value)
+    if not (math.isfinite(value) and value.is_integer()):
+        raise DataFileError(path, lineno, f"{what}{name} is {value!r}; expected an integer")
+    return int(value)
+
+
+def check_time_order(
+    path: str | os.PathLike[str], lineno: int, t: float, previous: float | None, previous_line: int | None
+) -> None:
+    """Raise unless ``t >= previous`` (equal times are allowed: several records of one instant).
+
+    Raises:
+        DataFileError: the time goes backwards; the message gives both times and the earlier line.
+    """
+    if previous is not None and t < previous:
+        raise DataFileError(
+            path,
+            lineno,
+            f"time {t!r} s goes backwards (line {previous_line} has {previous!r} s); expected times in non-decreasing order",
+        )
+
+
+class SkippedRecords:
+    """Counts the records of unknown type in one file and warns about them once.
+
+    Usage: ``skipped.add(tag, lineno)`` for each unknown record, then ``skipped.warn()`` at the end
+    of the file. ``counts`` maps each unknown type to how many lines had it.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], known: Sequence[str]) -> None:
+        self.path = Path(path)
+        self.known = tuple(known)
+        self.counts: dict[str, int] = {}
+        self.first_line: dict[str, int] = {}
+
+    def add(self, tag: str, lineno: int) -> None:
+        self.counts[tag] = self.counts.get(tag, 0) + 1
+        self.first_line.setdefault(tag, lineno)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def warn(self, stacklevel: int = 3) -> None:
+        """One ``UserWarning`` listing the skipped types (nothing when there were none)."""
+        if not self.counts:
+            return
+        parts = ", ".join(f"{tag} ×{n} (first at line {self.first_line[tag]})" for tag, n in self.counts.items())
+        warnings.warn(
+            f"{self.path}: skipped {self.total} record(s) of unknown type: {parts}; known types: {', '.join(self.known)}",
+            UserWarning,
+            stacklevel=stacklevel,
+        )
+
+
+def resolve_data_path(arg: str | os.PathLike[str]) -> Path:
+    """A path given in a dataset spec: as given (``~`` expanded) when it exists or is absolute;
+    otherwise, when it exists there, relative to :func:`submap_slam.datasets.data_dir` (so
+    ``isam:victoria_park/victoriaPark.txt`` finds the shared datasets from any directory)."""
+    path = Path(arg).expanduser()
+    if path.exists() or path.is_absolute():
+        return path
+    from . import data_dir  # late: the package imports this module
+
+    candidate = data_dir() / path
+    return candidate if candidate.exists() else path
