@@ -421,17 +421,20 @@ class SubmapEstimator(Estimator):
                           "submap graph instead, landmark covariances are not available", RuntimeWarning, stacklevel=2)
             self._marginals = {"bases": self._chain_base_covariances(), "landmarks": {}}
         if marginals is not None and self.config.smooth_paths:
-            self._smoothed = [self._smooth(s, marginals) for s in self.submaps]
+            self._smoothed = [self._smooth(s, joint) for s, joint in zip(self.submaps, self._marginals["joint"])]
         self.timing["finalize"] = time.perf_counter() - t0
 
-    def _smooth(self, submap: Submap, marginals: gtsam.Marginals) -> tuple[np.ndarray, np.ndarray]:
-        """Re-solve the submap's path with the information of all other submaps as a prior."""
+    def _smooth(self, submap: Submap, joint_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Re-solve the submap's path with the information of all other submaps as a prior.
+
+        ``joint_cov``: the global joint marginal covariance of the submap factor's variables.
+        """
         j = submap.index
         estimate = self.graph.estimate
         steps, detections = self._paths[j]
         factor = self._own_factors[j]
         keys = list(factor.keys())
-        joint = marginals.jointMarginalInformation(gtsam.KeyVector(keys)).fullMatrix()
+        joint = np.linalg.inv(joint_cov)
         own = factor.linearize(estimate).information()
         gid = {label: self._global_of[label] for label in submap.labels.tolist()}  # as in its factor
         base = self._base(j)
@@ -456,15 +459,24 @@ class SubmapEstimator(Estimator):
         return out
 
     def _global_covariances(self, marginals: gtsam.Marginals) -> dict[str, Any]:
-        bases = {}
-        for i in range(len(self.submaps) + 1):
-            bases[i] = world_covariance(self._base(i)[2], marginals.marginalCovariance(base_key(i)))
-        landmarks = {}
-        if self.config.fusion == "joint":
-            for g in set(self._global_of.values()):
-                if g not in self._merged:
-                    landmarks[g] = marginals.marginalCovariance(landmark_key(g))
-        return {"bases": bases, "landmarks": landmarks}
+        """Base and landmark covariances (world frame) and, per submap, the joint marginal
+        covariance of its factor's variables — one joint query per submap, because each query
+        walks the Bayes tree and one per variable made this step grow faster than the map."""
+        bases: dict[int, np.ndarray] = {}
+        landmarks: dict[int, np.ndarray] = {}
+        joints = []
+        for submap, factor in zip(self.submaps, self._own_factors):
+            keys = list(factor.keys())
+            cov = marginals.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
+            joints.append(cov)
+            for n, i in enumerate((submap.index, submap.index + 1)):
+                bases.setdefault(i, world_covariance(self._base(i)[2], cov[3 * n : 3 * n + 3, 3 * n : 3 * n + 3]))
+            for n, key in enumerate(keys[2:]):
+                r = 6 + 2 * n
+                landmarks.setdefault(gtsam.Symbol(key).index(), cov[r : r + 2, r : r + 2])
+        if not self.submaps:
+            bases[0] = world_covariance(self._base(0)[2], marginals.marginalCovariance(base_key(0)))
+        return {"bases": bases, "landmarks": landmarks, "joint": joints}
 
     def _base_cov(self, i: int) -> np.ndarray:
         if self._marginals is not None:
