@@ -3,7 +3,8 @@
 ``load_dataset("sim:toolbox", seed=0)`` simulates the built-in toolbox world;
 ``sim:procedural`` a large road-lattice world; ``toolbox:PATH.mat`` simulates the toolbox
 scenario on a classic toolbox world file; ``isam:PATH`` reads an iSAM text log (Victoria
-Park); ``mrclam:DIR#N`` reads robot N of a UTIAS MRCLAM dataset. ``options`` are the fields of the matching
+Park); ``mrclam:DIR#N`` reads robot N of a UTIAS MRCLAM dataset; ``g2o:PATH`` / ``toro:PATH``
+read a pose+landmark graph whose poses form an odometry chain (DLR). ``options`` are the fields of the matching
 simulator configuration (validated; errors name the field).
 """
 
@@ -16,6 +17,7 @@ from typing import Any, Callable
 from pydantic import BaseModel
 
 from ..stream import Dataset
+from .graph_files import g2o_kind, toro_kind
 from .isam_text import isam_kind
 from .mrclam import mrclam_kind
 from .simulator import ProceduralWorldConfig, SensorConfig, ToolboxWorldConfig, simulate
@@ -61,6 +63,8 @@ DATASET_KINDS: dict[str, Callable[[str, dict[str, Any]], BaseModel]] = {
     "toolbox": _toolbox_file_config,
     "isam": isam_kind,
     "mrclam": mrclam_kind,
+    "g2o": g2o_kind,
+    "toro": toro_kind,
 }
 """Dataset kind → function ``(arg, options) → validated configuration``. A file format's
 configuration has a ``load() → Dataset`` method; a simulator's is passed to :func:`simulate`."""
