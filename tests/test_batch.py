@@ -219,10 +219,22 @@ def test_every_initialisation_and_optimizer_reaches_the_same_optimum(toolbox0, t
         assert np.all(np.isnan(result.pose_covs))
 
 
-def test_batch_is_more_accurate_than_the_ekf_and_far_better_than_odometry():
-    for seed in range(3):
+RUNS = 10
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    """Batch solutions (odometry start, Marginals covariances) of 10 seeded toolbox worlds."""
+    runs = []
+    for seed in range(RUNS):
         dataset = load_dataset("sim:toolbox", seed)
-        batch = evaluate(run("batch", dataset, {"covariances": False, "initialisation": "odometry"}), dataset)
+        runs.append((dataset, run("batch", dataset, {"initialisation": "odometry"})))
+    return runs
+
+
+def test_batch_is_more_accurate_than_the_ekf_and_far_better_than_odometry(monte_carlo):
+    for dataset, result in monte_carlo[:3]:
+        batch = evaluate(result, dataset)
         ekf = evaluate(run("ekf", dataset, {"association": {"mode": "known"}}), dataset)
         odometry = evaluate(run("odometry", dataset), dataset)
         assert batch["ate"] <= ekf["ate"]
@@ -232,10 +244,8 @@ def test_batch_is_more_accurate_than_the_ekf_and_far_better_than_odometry():
 
 # --------------------------------------------------------------------------- consistency
 
-RUNS = 10
 
-
-def test_pose_and_landmark_anees_lie_in_the_chi2_band():
+def test_pose_and_landmark_anees_lie_in_the_chi2_band(monte_carlo):
     """ANEES over 10 independent runs, per pose (and per landmark).
 
     The NEES of one smoothed trajectory is strongly correlated from pose to pose, so pooling
@@ -246,9 +256,7 @@ def test_pose_and_landmark_anees_lie_in_the_chi2_band():
     position block) breaks both.
     """
     pose_nees, landmark_nees = [], []
-    for seed in range(RUNS):
-        dataset = load_dataset("sim:toolbox", seed)
-        result = run("batch", dataset, {"initialisation": "odometry"})
+    for dataset, result in monte_carlo:
         pose_nees.append(metrics.pose_nees(result.poses, result.pose_covs, dataset.truth.poses))
         lm = result.landmarks
         landmark_nees.append(metrics.nees(lm.xy - dataset.truth.landmarks[lm.labels], lm.cov))
@@ -365,3 +373,29 @@ def test_failing_marginals_fall_back_to_qr_then_to_nan(monkeypatch, toolbox0):
     assert len(d["warnings"]) == 3
     assert np.all(np.isnan(est.trajectory()[1])) and np.all(np.isnan(est.landmark_map().cov))
     assert np.isfinite(d["final_error"])
+
+
+def test_non_finite_control_is_refused_and_process_after_finalize_raises():
+    est = BatchEstimator(_setup(OdometryModel(), RangeBearingSensor()))
+    with pytest.raises(ValueError, match="non-finite"):
+        est.process(Step(1.0, 1.0, np.array([np.nan, 0.0, 0.0])))
+    est.process(Step(1.0, 1.0, np.array([1.0, 0.0, 0.0])))
+    est.finalize()
+    with pytest.raises(RuntimeError, match="after finalize"):
+        est.process(Step(2.0, 1.0, np.array([1.0, 0.0, 0.0])))
+    assert est.trajectory()[0].shape == (2, 3)
+
+
+def test_worse_isam2_start_falls_back_to_odometry(monkeypatch, toolbox0):
+    """iSAM2's Gauss–Newton can diverge at a large loop closure: such a start is not used."""
+
+    def diverged(self):
+        values = gtsam.Values(self.initial)
+        values.update(pose_key(10), gtsam.Pose2(1e6, 0.0, 0.0))
+        return values
+
+    monkeypatch.setattr(BatchEstimator, "_isam2_estimate", diverged)
+    est, _ = _solve(EstimatorSetup.from_dataset(toolbox0), toolbox0.steps[:300], {"initialisation": "isam2", "covariances": False})
+    d = est.diagnostics()
+    assert d["initialisation_used"] == "odometry" and "worse than dead reckoning" in d["warnings"][0]
+    assert d["initial_error"] == d["odometry_error"]

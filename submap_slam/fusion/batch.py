@@ -37,25 +37,35 @@ class BatchConfig(BaseModel):
     """Configuration of the batch maximum-likelihood solver.
 
     Attributes:
-        optimizer: ``"lm"`` (Levenberg–Marquardt) or ``"dogleg"`` (Powell's dogleg).
+        optimizer: ``"lm"`` (Levenberg–Marquardt, default) or ``"dogleg"`` (Powell's dogleg).
+            Dogleg from dead reckoning stalled on the 30 000-step procedural world (100
+            iterations, 218 s, ½χ² 3.3e8 against LM's 1.22e5, ATE 224 m); both agree on the toolbox.
         initialisation: where the optimiser starts. ``"odometry"``: dead reckoning for the poses
             and each landmark from its first sighting. ``"isam2"``: first an incremental iSAM2 pass
             over the factors in time order (each new pose predicted from iSAM2's estimate of the
             previous one, each new landmark from its first sighting at that pose), then the batch
-            optimiser from iSAM2's estimate. Default ``"isam2"``: on a procedural world of 3000
-            landmarks and 14 000 steps, LM from dead reckoning stopped far from the optimum
-            (100 iterations, ½χ² ≈ 1e5 × the optimum's, ATE of tens of metres) while LM started
-            from iSAM2 converged to it in a few iterations; on small worlds both reach the same
-            optimum and the iSAM2 pass costs about as much as the LM iterations it saves (see the
-            module's tests and the project report for the numbers).
+            optimiser from iSAM2's estimate; if that estimate is worse than dead reckoning (iSAM2's
+            Gauss–Newton steps can diverge at a large loop closure) or iSAM2 throws, the start is
+            dead reckoning, with a warning. Default ``"odometry"``, from measurements (GTSAM 4.3,
+            seed 0): on every world tried LM from dead reckoning reached the optimum —
+            toolbox (3962 steps): 4–5 iterations, 0.15 s, the same ½χ² as from iSAM2 to 1e-11;
+            procedural, 1013 landmarks, 178 495 steps, 934 550 factors: ½χ² 7.6e10 → 7.53e5 in
+            29 iterations (184 s), ATE 0.025 m (odometry: 51 m); procedural, 2987 landmarks,
+            30 000 steps with one 3 km loop: 6.6e8 → 1.22e5 in 30 iterations (64 s), ATE 0.45 m
+            (odometry: 14 m). The iSAM2 pass costs more than it saves (toolbox: 1.2–3 s to save
+            0.2 s of LM) and is fragile: on the 30 000-step world it diverged at the loop closure
+            (½χ² 2e32 after 625 s), and with Cholesky it throws IndeterminantLinearSystem.
         max_iterations: outer iterations of the batch optimiser.
-        relative_error_tol: stop when an iteration lowers ½χ² by less than this fraction.
+        relative_error_tol: stop when an iteration lowers ½χ² by less than this fraction. Keep it
+            tight: with GTSAM's default (1e-5) LM stopped after 17 iterations on the 30 000-step
+            procedural world, ½χ² only 4.5e-6 above the optimum's but ATE 0.72 m instead of 0.45 m.
         absolute_error_tol: stop when an iteration lowers ½χ² by less than this.
         anchor_sigma: m and rad, added in quadrature to the prior's standard deviations: with a
             zero ``initial_cov`` this is the (tiny) prior that anchors the world frame.
-        isam2_factorization: linear solver of the iSAM2 pass; ``"qr"`` is robust to the
-            rank-deficient step covariances of (v, ω) odometry, ``"cholesky"`` is faster and safe
-            given the regularisation that :func:`~submap_slam.fusion.conversions.gaussian` applies.
+        isam2_factorization: linear solver of the iSAM2 pass. ``"qr"`` (default) copes with the
+            near-singular step covariances of (v, ω) odometry; ``"cholesky"`` is faster but threw
+            IndeterminantLinearSystem after ≈1460 steps of the procedural world even with the
+            1e-7 regularisation of :func:`~submap_slam.fusion.conversions.gaussian` (1e-6 passed).
         isam2_relinearize_threshold: iSAM2 relinearises a variable whose delta exceeds this.
         isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
         isam2_update_every: steps whose new factors and values go into one iSAM2 update (every
@@ -64,13 +74,14 @@ class BatchConfig(BaseModel):
             the slowest choice: 14 000 procedural steps took 132 s one step at a time, 17 s ten
             steps at a time, with QR.
         covariances: compute the marginal covariance of every pose and landmark with
-            ``gtsam.Marginals`` after the solve; ``False`` leaves them NaN (faster).
+            ``gtsam.Marginals`` after the solve (28 s for the 178 495 poses and 1013 landmarks of
+            the large procedural world, about 15 % of the solve); ``False`` leaves them NaN.
     """
 
     model_config = ConfigDict(extra="forbid")
 
     optimizer: Literal["lm", "dogleg"] = "lm"
-    initialisation: Literal["odometry", "isam2"] = "isam2"
+    initialisation: Literal["odometry", "isam2"] = "odometry"
     max_iterations: int = Field(100, ge=1)
     relative_error_tol: float = Field(1e-10, ge=0)
     absolute_error_tol: float = Field(1e-9, ge=0)
@@ -209,10 +220,21 @@ class BatchEstimator(Estimator):
         return idx[known], z[known], ids[known].astype(np.int64)
 
     def process(self, step: Step) -> np.ndarray:
+        """Add the step's odometry factor and its detections' factors; no optimisation.
+
+        Raises:
+            RuntimeError: after :meth:`finalize`.
+            ValueError: a non-finite control, ``dt`` or step covariance (it would poison the graph).
+        """
+        if self._solution is not None:
+            raise RuntimeError("BatchEstimator.process() called after finalize()")
         setup = self.setup
         k = len(self._deltas)
-        Q = step.control_cov if step.control_cov is not None else setup.motion.noise_cov(step.control, step.dt)
-        delta_v, cov = setup.motion.relative_motion(np.asarray(step.control, dtype=float), step.dt, np.asarray(Q))
+        u = np.asarray(step.control, dtype=float)
+        Q = step.control_cov if step.control_cov is not None else setup.motion.noise_cov(u, step.dt)
+        delta_v, cov = setup.motion.relative_motion(u, step.dt, np.asarray(Q, dtype=float))
+        if not (np.all(np.isfinite(delta_v)) and np.all(np.isfinite(cov))):
+            raise ValueError(f"step {k}: non-finite control {u}, dt {step.dt} or control covariance")
         delta = to_pose2(delta_v)
         self.graph.add(gtsam.BetweenFactorPose2(pose_key(k), pose_key(k + 1), delta, gaussian(cov)))
         self._last = self._last.compose(delta)
@@ -222,8 +244,12 @@ class BatchEstimator(Estimator):
         self.initial.insert(pose_key(k + 1), self._last)
 
         labels = np.full(len(step.observations), -1, dtype=np.int64)
+        new: list[tuple[int, np.ndarray]] = []
+        self._step_new_landmarks.append(new)
+        if len(labels) == 0:
+            self._step_factors.append(self.graph.size())
+            return labels
         idx, z, ids = self._usable(step)
-        new = []
         if len(ids):
             labels[idx] = ids
             self.observations_used += len(ids)
@@ -242,7 +268,6 @@ class BatchEstimator(Estimator):
                     self.graph.add(
                         gtsam.BearingRangeFactor2D(xk, landmark_key(lid), gtsam.Rot2.fromAngle(b), r, self._measurement_noise)
                     )
-        self._step_new_landmarks.append(new)
         self._step_factors.append(self.graph.size())
         return labels
 
@@ -300,6 +325,9 @@ class BatchEstimator(Estimator):
         return result, int(optimizer.iterations())
 
     def finalize(self) -> None:
+        """Optimise the whole graph and compute the marginals (once; later calls do nothing)."""
+        if self._solution is not None:
+            return
         cfg = self.config
         diag = self._diag
         warnings: list[str] = diag["warnings"]
@@ -315,7 +343,12 @@ class BatchEstimator(Estimator):
         t0 = time.perf_counter()
         if cfg.initialisation == "isam2":
             try:
-                start, used = self._isam2_estimate(), "isam2"
+                estimate = self._isam2_estimate()
+                error = float(self.graph.error(estimate))
+                if np.isfinite(error) and error <= diag["odometry_error"]:
+                    start, used = estimate, "isam2"
+                else:
+                    warnings.append(f"iSAM2 estimate (½χ² {error:.6g}) is worse than dead reckoning; started from odometry")
             except RuntimeError as exc:  # IndeterminantLinearSystem and friends
                 warnings.append(f"iSAM2 initialisation failed ({exc}); started from odometry")
         diag["initialisation_time"] = time.perf_counter() - t0
@@ -341,14 +374,15 @@ class BatchEstimator(Estimator):
         self._pose_covs = np.full((n, 3, 3), np.nan)
         self._landmark_covs = {}
         if not self.config.covariances:
+            self._diag["covariance_method"] = "disabled"
             return
         warnings = self._diag["warnings"]
         try:
             marginals = gtsam.Marginals(self.graph, solution)
-            self._read_marginals(marginals, solution)
+            self._read_marginals(marginals)
             self._diag["covariance_method"] = "marginals"
             return
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError) as exc:
             warnings.append(f"Marginals (Cholesky) failed: {exc}")
         try:  # iSAM2 with QR factorisation, relinearisation off: marginals of the same linearisation
             params = gtsam.ISAM2Params()
@@ -356,16 +390,17 @@ class BatchEstimator(Estimator):
             params.enableRelinearization = False
             isam = gtsam.ISAM2(params)
             isam.update(self.graph, solution)
-            self._read_marginals(isam, solution)
+            self._read_marginals(isam)
             self._diag["covariance_method"] = "isam2-qr"
             return
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError) as exc:
             warnings.append(f"QR marginals failed: {exc}; covariances are NaN")
         self._pose_covs = np.full((n, 3, 3), np.nan)
         self._landmark_covs = {}
         self._diag["covariance_method"] = "none"
 
-    def _read_marginals(self, marginals, solution: gtsam.Values) -> None:
+    def _read_marginals(self, marginals: gtsam.Marginals | gtsam.ISAM2) -> None:
+        """World-frame pose and landmark covariances from anything with ``marginalCovariance``."""
         covs = np.empty((len(self._poses), 3, 3))
         for k, pose in enumerate(self._poses):
             covs[k] = pose_cov_body_to_world(pose[2], marginals.marginalCovariance(pose_key(k)))
