@@ -22,10 +22,15 @@ class IncrementalGraph:
 
     ``solver="isam2"`` feeds iSAM2 only the new factors and values (each key inserted once);
     ``solver="lm"`` re-solves the whole graph with Levenberg–Marquardt from the current estimate.
+    iSAM2 relinearises a variable whose update exceeds ``relinearize_threshold``, checking every
+    ``relinearize_skip`` updates: each relinearisation of a Python factor is costly (GTSAM hands
+    it a copy of all values), and 0.1 / 10 halved the fusion time of a 1000-landmark run against
+    0.01 / 1; the final batch solve restores full accuracy.
     :meth:`optimize_batch` runs LM on everything, whatever the solver.
     """
 
-    def __init__(self, solver: Literal["isam2", "lm"] = "isam2", relinearize_threshold: float = 0.01):
+    def __init__(self, solver: Literal["isam2", "lm"] = "isam2", relinearize_threshold: float = 0.1,
+                 relinearize_skip: int = 10):
         self.solver = solver
         self.graph = gtsam.NonlinearFactorGraph()
         self.estimate = gtsam.Values()
@@ -35,7 +40,7 @@ class IncrementalGraph:
         if solver == "isam2":
             params = gtsam.ISAM2Params()
             params.setRelinearizeThreshold(relinearize_threshold)
-            params.relinearizeSkip = 1
+            params.relinearizeSkip = relinearize_skip
             self.isam = gtsam.ISAM2(params)
 
     def add(self, factor: gtsam.NonlinearFactor) -> None:
