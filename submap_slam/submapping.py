@@ -446,8 +446,13 @@ class SubmapEstimator(Estimator):
                 for t, z, label in detections
                 if (keep := np.array([lb in gid for lb in label.tolist()], dtype=bool)).any()]
         start, _ = _compose_many(base, np.zeros((3, 3)), submap.poses, submap.pose_covs)
-        return smooth_submap_path(submap.first_pose, start, steps, seen, self.setup.sensor, landmarks,
-                                  keys, estimate, joint - own)
+        try:
+            return smooth_submap_path(submap.first_pose, start, steps, seen, self.setup.sensor, landmarks,
+                                      keys, estimate, joint - own)
+        except RuntimeError as e:  # an ill-posed local problem (IndeterminantLinearSystem)
+            self.graph.warnings.append(f"submap {j}: path not smoothed, local problem ill-posed ({str(e).strip()[:80]})")
+            self.counts["unsmoothed_submaps"] += 1
+            return _compose_many(base, self._base_cov_or_zero(j), submap.poses, submap.pose_covs)
 
     def _chain_base_covariances(self) -> dict[int, np.ndarray]:
         """World covariances of the bases composed from the start along the submap graph."""

@@ -128,3 +128,20 @@ def test_without_global_marginals_it_warns_and_falls_back_to_chained_covariances
     scores = evaluate(result, dataset)
     assert np.all(np.isfinite(result.pose_covs)) and scores["ate"] < 0.5
     assert 0.5 < scores["pose_nees"] < 6.0  # dead-reckoned between bases: rough, not wild
+
+
+def test_an_ill_posed_local_smoothing_problem_falls_back_to_the_filtered_path(monkeypatch):
+    import submap_slam.submapping as submapping
+
+    calls = []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        raise RuntimeError("Indeterminate linear system detected")
+
+    monkeypatch.setattr(submapping, "smooth_submap_path", failing)
+    dataset = simulate(ToolboxWorldConfig(), seed=0)
+    result = run("submap", dataset, KNOWN)
+    assert result.diagnostics["unsmoothed_submaps"] == len(calls) > 0
+    assert "path not smoothed" in result.diagnostics["warnings"]
+    assert np.all(np.isfinite(result.poses)) and evaluate(result, dataset)["ate"] < 0.5
