@@ -1,0 +1,769 @@
+#!/usr/bin/env python
+"""Cost of submap SLAM against the size of the map, beside the plain EKF-SLAM baseline.
+
+For each world size ``n`` the script simulates the procedural road-lattice world
+(``simulate(ProceduralWorldConfig(n_landmarks=n, n_steps=..., **WORLD), seed)``) and runs, each
+in a fresh subprocess of this script, with known data association:
+
+- ``ekf``: ``runner.run("ekf", dataset, {"association": {"mode": "known"}})``, while it fits the
+  budget (``--ekf-budget``);
+- ``submap/pose_graph`` and ``submap/joint``: ``runner.run("submap", dataset, {"local":
+  {"association": {"mode": "known"}}, "fusion": ...})`` (every other setting at its default).
+
+It reports per-step wall time (median and worst, from ``Result.step_times``), total time
+(``Result.total_time``: steps plus ``finalize``), the peak resident memory of the run's
+subprocess (``ru_maxrss``), the ATE (``runner.evaluate``) and the landmark count, and the three
+headline ratios of the issue:
+
+1. submap median step time at the largest size ÷ at the smallest (target ≤ 1.5);
+2. EKF median step time ÷ submap median step time at ~2,000 landmarks (target ≥ 20);
+3. total time of the 10,000-landmark, 100,000-step world (target < 600 s on 2 cores).
+
+The world (``WORLD``) is the EKF benchmark's (``benchmarks/ekf_scaling.py``: a fast robot and a
+dense band of landmarks, ~12.7 detections per step) with a 0.1 s control interval (1.5 m per
+step, each landmark seen ~16 times per drive-by), so that one pass of the route of every world
+is 8-10 steps per landmark and one pass of the 10,000-landmark world is ~103,000 steps. Steps:
+one pass of the route (``n_steps=None``); worlds of 10,000 landmarks and more run
+``n_steps = 10·n`` (100,000 for 10,000: 97 % of one pass, every landmark seen), the issue's target.
+
+The EKF is O(n²) per step: a full pass of the 2,000-landmark world would take ~20 minutes. EKF
+runs stop at the first size whose run exceeds the budget, and a size whose predicted time (the
+previous EKF run scaled by (landmarks² · steps)) exceeds it is skipped. Ratio (2) is measured on
+a *comparison world* instead: the largest world truncated at the first step where the landmarks
+seen so far reach ~2,000 (the EKF's map then holds ~2,000 landmarks); all three methods run it,
+and the ratio is the EKF's median step time over the last 10 % of those steps (map ≈ 1,800-2,000
+landmarks) over the submap method's median over the same run.
+
+A submap run is killed after ``--timeout`` seconds (default 600, the issue's target); a killed run
+reports what it had done (its progress file: steps, phase, step statistics so far). After a
+killed run, or when the previous two sizes predict one over the timeout, larger sizes of that
+method are skipped, except the largest (the target world), which always runs.
+
+Run from the repository root::
+
+    python benchmarks/scaling.py            # full run, 30-50 minutes on 2 cores
+    python benchmarks/scaling.py --quick    # smoke run, 2 small sizes, under a minute (writes to --out too)
+
+Outputs (``--out``, default ``benchmarks/results``): ``scaling.md``, ``scaling.json``, ``scaling.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.dont_write_bytecode = True  # importing the sibling benchmark must not leave a __pycache__ behind
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ekf_scaling  # noqa: E402  (the EKF benchmark: its world, machine facts, rusage helpers)
+from ekf_scaling import _cpu_s, _fmt_load, _json_safe, _maxrss_mb, _time_cpu_of_steps, machine_info  # noqa: E402
+
+SIZES = (100, 300, 1000, 2000, 3000, 10000)
+QUICK_SIZES = (100, 200)
+COMPARE_LANDMARKS, QUICK_COMPARE_LANDMARKS = 2000, 150
+LONG_WORLD = 10_000  # from this size on, n_steps = STEPS_PER_LANDMARK · n (the issue's 10k / 100k world)
+STEPS_PER_LANDMARK = 10
+TARGETS = {"step_ratio_max": 1.5, "ekf_ratio_min": 20.0, "target_total_s": 600.0}
+LATE_FRACTION = 0.1
+PROGRESS_EVERY_S = 5.0
+
+WORLD: dict[str, Any] = {**ekf_scaling.WORLD, "dt": 0.1}  # 15 m/s · 0.1 s = 1.5 m per step
+
+METHODS: list[tuple[str, str, dict[str, Any]]] = [  # (label, registry name, configuration)
+    ("ekf", "ekf", {"association": {"mode": "known"}}),
+    ("submap/pose_graph", "submap", {"local": {"association": {"mode": "known"}}, "fusion": "pose_graph"}),
+    ("submap/joint", "submap", {"local": {"association": {"mode": "known"}}, "fusion": "joint"}),
+]
+
+COLUMNS = [
+    ("method", "method", ""),
+    ("world_label", "world", ""),
+    ("world_landmarks", "landmarks in world", "d"),
+    ("landmarks", "landmarks in map", "d"),
+    ("steps", "steps", "d"),
+    ("step_median_ms", "median step [ms]", ".3f"),
+    ("step_max_ms", "worst step [ms]", ".1f"),
+    ("total_label", "total [s]", ""),
+    ("peak_rss_mb", "peak RSS [MB]", ".0f"),
+    ("ate_m", "ATE [m]", ".3f"),
+    ("status", "status", ""),
+]
+
+DETAIL_COLUMNS = [
+    ("method", "method", ""),
+    ("world_label", "world", ""),
+    ("late_median_ms", "late median step [ms]", ".3f"),
+    ("step_cpu_median_ms", "median step CPU [ms]", ".3f"),
+    ("step_p99_ms", "p99 step [ms]", ".1f"),
+    ("cpu_share", "CPU/wall", ".2f"),
+    ("submaps", "submaps", "d"),
+    ("loop_factors", "loop factors (pose graph)", "d"),
+    ("closure_early_ms", "closure, first 10 % [ms]", ".1f"),
+    ("closure_late_ms", "closure, last 10 % [ms]", ".1f"),
+    ("update_early_ms", "graph update, first 10 % [ms]", ".1f"),
+    ("update_late_ms", "graph update, last 10 % [ms]", ".1f"),
+    ("steps_phase_s", "steps [s]", ".1f"),
+    ("finalize_s", "finalize [s]", ".1f"),
+    ("finalize_batch_s", "batch LM [s]", ".1f"),
+    ("finalize_marginals_s", "Marginals [s]", ".1f"),
+    ("finalize_covariances_s", "marginal covs [s]", ".1f"),
+    ("finalize_smoothing_s", "path smoothing [s]", ".1f"),
+]
+
+
+def steps_for(n: int) -> int | None:
+    """``n_steps`` of the world of ``n`` landmarks: one pass of the route, or 10·n from 10,000 on."""
+    return STEPS_PER_LANDMARK * n if n >= LONG_WORLD else None
+
+
+# --------------------------------------------------------------------------- one run (child)
+
+
+def library_fingerprint() -> dict[str, Any]:
+    """Where ``submap_slam`` was imported from, a hash of its sources and, when it is a git checkout,
+    the commit and whether the package differs from it (read-only git queries). Every row carries it,
+    so that a library edited while the benchmark runs shows up as rows with different hashes.
+    ``SUBMAP_SLAM_COMMIT`` names the commit of an exported snapshot (``git archive``)."""
+    import hashlib
+
+    import submap_slam
+
+    root = Path(submap_slam.__file__).resolve().parent
+    digest = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        digest.update(str(f.relative_to(root)).encode())
+        digest.update(f.read_bytes())
+    out: dict[str, Any] = {"path": str(root), "sha256": digest.hexdigest()[:16],
+                           "commit": os.environ.get("SUBMAP_SLAM_COMMIT")}
+    try:
+        git = ["git", "-C", str(root.parent)]
+        top = subprocess.run([*git, "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True).stdout.strip()
+        if Path(top).resolve() == root.parent.resolve():
+            out["commit"] = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                           check=True).stdout.strip()
+            out["dirty"] = bool(subprocess.run([*git, "status", "--porcelain", "--", root.name], capture_output=True,
+                                               text=True, check=True).stdout.strip())
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    return out
+
+
+def _truncate(dataset, landmarks: int):
+    """``dataset`` cut after the first step at which ``landmarks`` distinct landmarks have been seen."""
+    from dataclasses import replace
+
+    seen: set[int] = set()
+    for k, step in enumerate(dataset.steps):
+        seen.update(int(i) for i in step.observations.landmark_id.tolist() if i >= 0)
+        if len(seen) >= landmarks:
+            break
+    K = k + 1
+    truth = replace(dataset.truth, poses=dataset.truth.poses[: K + 1])
+    return replace(dataset, steps=dataset.steps[:K], truth=truth, name=f"{dataset.name}-first{K}"), len(seen)
+
+
+class _Recorder:
+    """Wraps an estimator's methods (on the instance: the library is untouched) to time its steps,
+    its submap closures, its graph updates and the parts of ``finalize``, and writes a progress
+    file every few seconds so that a run killed at its time limit still says how far it got."""
+
+    def __init__(self, estimator, progress_path: Path | None, total_steps: int):
+        self.est = estimator
+        self.path = progress_path
+        self.total_steps = total_steps
+        self.wall: list[float] = []
+        self.cpu = _time_cpu_of_steps(estimator)  # innermost wrapper: thread CPU time per step
+        self.closures: list[tuple[int, float, str]] = []  # (step, wall s, phase)
+        self.updates: list[tuple[int, float, str]] = []
+        self.finalize_parts: dict[str, float] = {}
+        self.phase = "steps"
+        self.t0 = time.perf_counter()
+        self._last_write = 0.0
+        self._wrap_process()
+        if hasattr(estimator, "_close_submap"):
+            self._wrap_closure()
+        self._wrap_finalize()
+
+    def _wrap_process(self):
+        process = self.est.process
+
+        def timed(step):
+            t0 = time.perf_counter()
+            labels = process(step)
+            t1 = time.perf_counter()
+            self.wall.append(t1 - t0)
+            if t1 - self._last_write > PROGRESS_EVERY_S:
+                self.write()
+            return labels
+
+        self.est.process = timed
+
+    def _wrap_closure(self):
+        est = self.est
+        close = est._close_submap
+
+        def timed_close():
+            t0 = time.perf_counter()
+            close()
+            self.closures.append((len(self.wall), time.perf_counter() - t0, self.phase))
+
+        est._close_submap = timed_close
+        graph = getattr(est, "graph", None)
+        if graph is not None and hasattr(graph, "update"):
+            update = graph.update
+
+            def timed_update():
+                t0 = time.perf_counter()
+                update()
+                self.updates.append((len(self.wall), time.perf_counter() - t0, self.phase))
+
+            graph.update = timed_update
+            for name, key in (("optimize_batch", "batch"), ("marginals", "marginals")):
+                if hasattr(graph, name):
+                    setattr(graph, name, self._timed_part(getattr(graph, name), key))
+        for name, key in (("_global_covariances", "covariances"), ("_smooth", "smoothing")):
+            if hasattr(est, name):
+                setattr(est, name, self._timed_part(getattr(est, name), key))
+
+    def _timed_part(self, fn, key):
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.finalize_parts[key] = self.finalize_parts.get(key, 0.0) + time.perf_counter() - t0
+                if time.perf_counter() - self._last_write > PROGRESS_EVERY_S:
+                    self.write()
+
+        return timed
+
+    def _wrap_finalize(self):
+        finalize = self.est.finalize
+
+        def timed():
+            self.phase = "finalize"
+            self.steps_phase_s = time.perf_counter() - self.t0
+            self.write()
+            finalize()
+            self.phase = "done"
+
+        self.est.finalize = timed
+
+    def summary(self) -> dict[str, Any]:
+        """Statistics of what has been recorded so far (also for a run killed part-way)."""
+        import numpy as np
+
+        out: dict[str, Any] = {**getattr(self, "extra", {}), "phase": self.phase, "steps_done": len(self.wall), "steps_total": self.total_steps,
+                               "elapsed_s": time.perf_counter() - self.t0, "peak_rss_mb": _maxrss_mb()}
+        if self.wall:
+            wall, cpu = np.array(self.wall), np.array(self.cpu[: len(self.wall)])
+            late = max(1, round(LATE_FRACTION * len(wall)))
+            out.update(step_median_ms=1e3 * float(np.median(wall)), step_max_ms=1e3 * float(wall.max()),
+                       step_p99_ms=1e3 * float(np.percentile(wall, 99)),
+                       late_median_ms=1e3 * float(np.median(wall[-late:])),
+                       step_cpu_median_ms=1e3 * float(np.median(cpu)) if len(cpu) else None,
+                       steps_wall_sum_s=float(wall.sum()))
+        out["steps_phase_s"] = getattr(self, "steps_phase_s", None)
+        for name, series in (("closure", self.closures), ("update", self.updates)):
+            during = np.array([t for _, t, phase in series if phase == "steps"])
+            out[f"{name}s_during_steps"] = int(len(during))
+            if len(during):
+                q = max(1, round(LATE_FRACTION * len(during)))
+                out[f"{name}_early_ms"] = 1e3 * float(np.median(during[:q]))
+                out[f"{name}_late_ms"] = 1e3 * float(np.median(during[-q:]))
+                out[f"{name}_max_ms"] = 1e3 * float(during.max())
+                out[f"{name}_sum_s"] = float(during.sum())
+        out.update({f"finalize_{k}_s": v for k, v in self.finalize_parts.items()})
+        return out
+
+    def write(self):
+        self._last_write = time.perf_counter()
+        if self.path is None:
+            return
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(_json_safe(self.summary())))
+        os.replace(tmp, self.path)
+
+
+def measure(spec: dict[str, Any], progress_path: Path | None) -> dict[str, Any]:
+    """One method on one world (``spec``: method label, landmark target, steps, truncation)."""
+    import numpy as np
+
+    from submap_slam import runner
+    from submap_slam.datasets import ProceduralWorldConfig, simulate
+    from submap_slam.estimators import EstimatorSetup, make_estimator
+
+    label, name, config = next(m for m in METHODS if m[0] == spec["method"])
+    t0 = time.perf_counter()
+    world_kw = spec.get("world", WORLD)  # fixed by the parent when the benchmark starts
+    world = ProceduralWorldConfig(n_landmarks=spec["n"], n_steps=spec["n_steps"], **world_kw)
+    dataset = simulate(world, spec["seed"])
+    if spec.get("truncate_landmarks"):
+        dataset, _ = _truncate(dataset, spec["truncate_landmarks"])
+    simulate_s = time.perf_counter() - t0
+    seen = {int(i) for s in dataset.steps for i in s.observations.landmark_id.tolist() if i >= 0}
+    rss_before = _maxrss_mb()
+
+    estimator = make_estimator(name, EstimatorSetup.from_dataset(dataset), config)
+    rec = _Recorder(estimator, progress_path, len(dataset.steps))
+    rec.extra = {"world": dataset.name, "world_landmarks": int(len(dataset.truth.landmarks)),
+                 "landmarks_seen": len(seen), "library": library_fingerprint()}
+    cpu0, w0 = _cpu_s(), time.perf_counter()
+    result = runner.run(estimator, dataset)  # one BLAS thread, runner.run's default
+    run_wall, run_cpu = time.perf_counter() - w0, _cpu_s() - cpu0
+    peak_rss = _maxrss_mb()
+    scores = runner.evaluate(result, dataset)
+
+    st = result.step_times
+    late = max(1, round(LATE_FRACTION * len(st)))
+    diag = result.diagnostics
+    row = {
+        **spec,
+        "world": dataset.name,
+        "world_landmarks": int(len(dataset.truth.landmarks)),
+        "landmarks_seen": len(seen),
+        "landmarks": int(len(result.landmarks)),
+        "steps": int(len(st)),
+        "detections_per_step": float(np.mean([len(s.observations) for s in dataset.steps])),
+        "step_median_ms": 1e3 * float(np.median(st)),
+        "step_p95_ms": 1e3 * float(np.percentile(st, 95)),
+        "step_p99_ms": 1e3 * float(np.percentile(st, 99)),
+        "step_max_ms": 1e3 * float(np.max(st)),
+        "late_median_ms": 1e3 * float(np.median(st[-late:])),
+        "step_cpu_median_ms": 1e3 * float(np.median(rec.cpu)),
+        "late_cpu_median_ms": 1e3 * float(np.median(rec.cpu[-late:])),
+        "total_time_s": float(result.total_time),
+        "finalize_s": float(result.finalize_time),
+        "run_wall_s": run_wall,
+        "cpu_share": run_cpu / run_wall,
+        "simulate_s": simulate_s,
+        "rss_before_run_mb": rss_before,
+        "peak_rss_mb": peak_rss,
+        "ate_m": float(scores["ate"]),
+        "landmark_rmse_m": float(scores["landmark_rmse"]),
+        "status": "ok",
+        "library": library_fingerprint(),
+    }
+    summary = rec.summary()
+    for key in ("steps_phase_s", "closures_during_steps", "closure_early_ms", "closure_late_ms", "closure_max_ms",
+                "closure_sum_s", "update_early_ms", "update_late_ms", "update_max_ms", "update_sum_s"):
+        row[key] = summary.get(key)
+    row.update({k: v for k, v in summary.items() if k.startswith("finalize_") and k.endswith("_s")})
+    if name == "submap":
+        row["submaps"] = int(diag.get("submaps", 0))
+        row["loop_factors"] = int(diag.get("loop_accepted", 0))
+        row["time_matching_s"] = float(diag.get("time_matching", float("nan")))
+        row["time_fusion_s"] = float(diag.get("time_fusion", float("nan")))
+        row["warnings"] = diag.get("warnings", "")
+    if spec["n_steps"] is not None and not spec.get("truncate_landmarks"):  # after the peak RSS was read
+        row["one_pass_steps"] = len(simulate(ProceduralWorldConfig(n_landmarks=spec["n"], **world_kw), spec["seed"]).steps)
+    elif not spec.get("truncate_landmarks"):
+        row["one_pass_steps"] = row["steps"]
+    return row
+
+
+# --------------------------------------------------------------------------- driver (parent)
+
+
+def run_child(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
+    """:func:`measure` in a fresh interpreter (its own memory high-water mark), killed at ``timeout``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out, progress = Path(tmp) / "row.json", Path(tmp) / "progress.json"
+        cmd = [sys.executable, os.path.abspath(__file__), "--_child", json.dumps(spec),
+               "--_child-out", str(out), "--_child-progress", str(progress)]
+        t0 = time.perf_counter()
+        err_path = Path(tmp) / "stderr.txt"
+        try:
+            with open(err_path, "w") as err_file:  # on timeout the child is killed
+                subprocess.run(cmd, check=True, timeout=timeout, stderr=err_file)
+            row = json.loads(out.read_text())
+        except subprocess.TimeoutExpired:
+            row = {**spec, "status": f"killed at {timeout:.0f} s"}
+            if progress.exists():
+                done = json.loads(progress.read_text())
+                row.update({k: v for k, v in done.items() if k not in ("elapsed_s",)})
+                row["steps"] = done.get("steps_done")
+                row["status"] += (f" ({done['phase']}; {done['steps_done']}/{done['steps_total']} steps)"
+                                  if done.get("phase") == "steps" else f" (in {done.get('phase')}, all steps done)")
+        except subprocess.CalledProcessError as err:
+            text = err_path.read_text()
+            sys.stderr.write(text)
+            last = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith(" ")]
+            row = {**spec, "status": f"failed (exit code {err.returncode})", "error": last[-1][:300] if last else None,
+                   "stderr_tail": text[-3000:]}
+            if progress.exists():
+                row.update({k: v for k, v in json.loads(progress.read_text()).items() if k not in ("elapsed_s",)})
+                row["status"] += f" in {row.get('phase')}: {row['error'] or ''}"[:200]
+        row["child_wall_s"] = time.perf_counter() - t0
+        return row
+
+
+def _label_world(row: dict[str, Any]) -> str:
+    if row.get("truncate_landmarks"):
+        return f"{row['n']} trunc. @{row['truncate_landmarks']}"
+    return str(row["n"])
+
+
+def _finish(row: dict[str, Any], timeout: float) -> dict[str, Any]:
+    row["world_label"] = _label_world(row)
+    if row.get("status") == "ok":
+        row["total_label"] = f"{row['total_time_s']:.1f}"
+    elif str(row.get("status", "")).startswith("killed"):
+        row["total_label"] = f"> {timeout:.0f}"
+    else:
+        row["total_label"] = None
+    return row
+
+
+def _predict(prev: list[dict[str, Any]], n: int, steps: int | None, ekf: bool) -> float | None:
+    """Predicted total time of the next size from the completed ones of one method."""
+    ok = [r for r in prev if r.get("status") == "ok"]
+    if not ok:
+        return None
+    last = ok[-1]
+    if ekf:  # O(n²) per step: scale by landmarks² · steps (steps ~ one pass ∝ n when not given)
+        est_steps = steps if steps is not None else last["steps"] * n / last["world_landmarks"]
+        return last["total_time_s"] * (n / last["world_landmarks"]) ** 2 * est_steps / last["steps"]
+    if len(ok) < 2:
+        return None
+    a, b = ok[-2], ok[-1]
+    alpha = max(1.0, math.log(b["total_time_s"] / a["total_time_s"]) / math.log(b["n"] / a["n"]))
+    return b["total_time_s"] * (n / b["n"]) ** alpha
+
+
+def _ratio(num, den):
+    return num / den if num is not None and den not in (None, 0) else None
+
+
+def headline(rows: list[dict[str, Any]], sizes: list[int], compare_n: int | None, timeout: float) -> dict[str, Any]:
+    """The issue's three ratios (see the module docstring), per submap fusion mode."""
+    out: dict[str, Any] = {}
+    main = [r for r in rows if not r.get("truncate_landmarks")]
+    for label, _, _ in METHODS[1:]:
+        mine = [r for r in main if r["method"] == label and r.get("step_median_ms") is not None]
+        small = next((r for r in mine if r["n"] == min(sizes)), None)
+        large = next((r for r in mine if r["n"] == max(sizes)), None)
+        r1 = {"smallest_n": min(sizes), "largest_n": max(sizes),
+              "smallest_ms": small and small["step_median_ms"], "largest_ms": large and large["step_median_ms"],
+              "ratio": _ratio(large and large["step_median_ms"], small and small["step_median_ms"]),
+              "cpu_ratio": _ratio(large and large.get("step_cpu_median_ms"), small and small.get("step_cpu_median_ms")),
+              "largest_status": large and large["status"], "target_max": TARGETS["step_ratio_max"]}
+        comp = [r for r in rows if r.get("truncate_landmarks")]
+        ekf = next((r for r in comp if r["method"] == "ekf" and r.get("status") == "ok"), None)
+        sub = next((r for r in comp if r["method"] == label and r.get("step_median_ms") is not None), None)
+        r2 = {"world": ekf and ekf["world"], "ekf_map_landmarks": ekf and ekf["landmarks"],
+              "ekf_late_median_ms": ekf and ekf["late_median_ms"], "ekf_median_ms": ekf and ekf["step_median_ms"],
+              "submap_median_ms": sub and sub["step_median_ms"],
+              "ratio": _ratio(ekf and ekf["late_median_ms"], sub and sub["step_median_ms"]),
+              "cpu_ratio": _ratio(ekf and ekf.get("late_cpu_median_ms"), sub and sub.get("step_cpu_median_ms")),
+              "target_min": TARGETS["ekf_ratio_min"], "compare_landmarks": compare_n}
+        full = next((r for r in mine if r["n"] == compare_n), None)
+        r2["submap_median_ms_full_world"] = full and full["step_median_ms"]
+        r2["ratio_vs_full_world"] = _ratio(ekf and ekf["late_median_ms"], full and full["step_median_ms"])
+        big = next((r for r in main if r["method"] == label and r["n"] == max(sizes)), None)
+        r3 = {"n": max(sizes), "steps": big and big.get("n_steps"), "run_steps": big and big.get("steps"),
+              "status": big and big["status"],
+              "total_s": big and big.get("total_time_s"), "timeout_s": timeout,
+              "target_s": TARGETS["target_total_s"],
+              "met": (big is not None and big.get("status") == "ok" and big["total_time_s"] < TARGETS["target_total_s"])}
+        out[label] = {"step_growth": r1, "ekf_over_submap": r2, "largest_total": r3}
+    return out
+
+
+def _fmt(v, fmt=".2f", none="n/a"):
+    return none if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def headline_lines(h: dict[str, Any]) -> list[str]:
+    lines = []
+    for label, r in h.items():
+        g, e, t = r["step_growth"], r["ekf_over_submap"], r["largest_total"]
+        ok1 = g["ratio"] is not None and g["ratio"] <= g["target_max"]
+        ok2 = e["ratio"] is not None and e["ratio"] >= e["target_min"]
+        lines.append(f"**{label}**")
+        lines.append(
+            f"1. median step at {g['largest_n']} ÷ at {g['smallest_n']} landmarks: "
+            f"{_fmt(g['largest_ms'], '.3f')} / {_fmt(g['smallest_ms'], '.3f')} ms = **{_fmt(g['ratio'])}** "
+            f"(CPU time: {_fmt(g['cpu_ratio'])}; target ≤ {g['target_max']}: {'met' if ok1 else 'MISSED' if g['ratio'] else 'not measured'})"
+            + ("" if g["largest_status"] in (None, "ok") else f" — largest run {g['largest_status']}, median over the steps it completed"))
+        lines.append(
+            f"2. EKF ÷ submap median step at ~{e['compare_landmarks']} landmarks ({e['world'] or 'comparison world not run'}; "
+            f"EKF map {e['ekf_map_landmarks']} landmarks, EKF median over its last 10 % of steps {_fmt(e['ekf_late_median_ms'], '.2f')} ms, "
+            f"submap median {_fmt(e['submap_median_ms'], '.3f')} ms): **{_fmt(e['ratio'], '.1f')}** (CPU time: {_fmt(e['cpu_ratio'], '.1f')}; "
+            f"against the submap median on the full {e['compare_landmarks']}-landmark world: {_fmt(e['ratio_vs_full_world'], '.1f')}; "
+            f"target ≥ {e['target_min']:.0f}: {'met' if ok2 else 'MISSED' if e['ratio'] else 'not measured'})")
+        total = (f"{t['total_s']:.0f} s" if t["status"] == "ok" else f"> {t['timeout_s']:.0f} s ({t['status']})"
+                 if t["status"] else "not run")
+        steps = t["steps"] or (f"one-pass ({t['run_steps']})" if t.get("run_steps") else "one-pass")
+        lines.append(f"3. total time of the {t['n']}-landmark, {steps}-step world: **{total}** "
+                     f"(target < {t['target_s']:.0f} s: {'met' if t['met'] else 'MISSED' if t['status'] else 'not measured'})")
+        lines.append("")
+    return lines
+
+
+def write_markdown(path: Path, table: str, detail: str, h, info, settings, notes: list[str], total_wall: float) -> None:
+    w = ", ".join(f"{k}={v}" for k, v in WORLD.items())
+    lines = [
+        "# Submap SLAM vs plain EKF-SLAM: cost against map size",
+        "",
+        f"`python benchmarks/scaling.py{' --quick' if settings['quick'] else ''}` — every run in a fresh subprocess, "
+        f"known data association, `simulate(ProceduralWorldConfig(n_landmarks=n, n_steps=..., {w}), seed={settings['seed']})`.",
+        "",
+        f"**Steps:** one pass of each world's route (`n_steps=None`, 8-10 steps per landmark); worlds of ≥ {LONG_WORLD} "
+        f"landmarks run `n_steps = {STEPS_PER_LANDMARK}·n` (10,000 → 100,000 steps, 97 % of one pass: the issue's target world). "
+        f"The comparison world for ratio 2 (\"trunc. @{settings['compare_landmarks']}\") is the largest world cut after the first "
+        f"step at which {settings['compare_landmarks']} distinct landmarks have been seen.",
+        "",
+        table,
+        "",
+        "## Headline ratios",
+        "",
+        *headline_lines(h),
+        "## Notes",
+        "",
+        *[f"- {n}" for n in notes],
+        "- *median / worst step*: wall time of `process` calls (`Result.step_times`); a submap's worst step is one that "
+        "closes a submap and fuses it (matching + graph update). *total*: `Result.total_time` (steps + `finalize`, which "
+        "for submap SLAM closes the last submap, runs batch LM, the GTSAM marginals and the per-submap path smoothing).",
+        "- *peak RSS*: `getrusage(RUSAGE_SELF).ru_maxrss` of the run's own subprocess, which simulated the world and ran "
+        "one method: it includes the interpreter, numpy/scipy/gtsam and the dataset (`rss_before_run_mb` in the JSON).",
+        "- *ATE*: `runner.evaluate(result, dataset)[\"ate\"]`, position RMSE after SE(2) alignment. *landmarks in map*: "
+        "`len(result.landmarks)`.",
+        f"- A run killed at its time limit reports the statistics of what it completed (from its progress file, step times "
+        f"measured by a wrapper around `process`); its total is '> limit'. EKF budget: {settings['ekf_budget']:.0f} s "
+        f"(EKF runs are killed at {settings['ekf_kill']:.0f} s); submap time limit: {settings['timeout']:.0f} s.",
+        "- *late median step*: over the last 10 % of the steps (for the EKF, when its map is (nearly) complete). "
+        "*median step CPU*: thread CPU time of each `process` call (excludes time the process was descheduled). "
+        "*CPU/wall*: CPU time of the run over its wall time (< 1: other processes competed for the 2 cores).",
+        "- *closure, first / last 10 %*: median wall time of closing a submap (local map extraction, matching, graph "
+        "update) over the first and last 10 % of the closures made while stepping; *graph update*: the iSAM2 update "
+        "(plus `calculateEstimate`) inside it. Their growth is the part of submap SLAM's work that grows with the map.",
+        "",
+        "### Details",
+        "",
+        detail,
+        "",
+        "## Machine",
+        "",
+        f"- CPUs: {info['cpu_count']} (usable {info['cpus_usable']}), {info['cpu']}, {info['platform']}",
+        f"- library: `submap_slam` from `{info['library']['path']}`, commit {info['library'].get('commit') or 'unknown'}"
+        f"{' (with uncommitted changes)' if info['library'].get('dirty') else ''}, sources sha256 {info['library']['sha256']}",
+        f"- Python {info['python']}, numpy {info['numpy']}, scipy {info['scipy']}, gtsam {info.get('gtsam')}, "
+        f"BLAS: {'; '.join(info['blas']) or 'unknown'}; BLAS threads during each run: {info['blas_threads_during_run']}",
+        f"- load average (1, 5, 15 min) at start: {_fmt_load(info['load_average_start'])}, at end: "
+        f"{_fmt_load(info.get('load_average_end'))} — other processes may share the cores: compare ratios.",
+        f"- total wall time of the benchmark: {total_wall:.0f} s ({total_wall / 60:.1f} min)",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+
+
+def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    styles = {"ekf": ("C3", "o"), "submap/pose_graph": ("C0", "s"), "submap/joint": ("C2", "D")}
+    fig, (ax_step, ax_total, ax_ate) = plt.subplots(1, 3, figsize=(19, 7.5))
+    main = [r for r in rows if not r.get("truncate_landmarks")]
+    comp = [r for r in rows if r.get("truncate_landmarks")]
+    timeout = settings["timeout"]
+    for label, _, _ in METHODS:
+        color, marker = styles[label]
+        mine = [r for r in main if r["method"] == label]
+        timed = [r for r in mine if r.get("step_median_ms") is not None]
+        if timed:
+            x = [r["n"] if r.get("world_landmarks") is None else r["world_landmarks"] for r in timed]
+            ax_step.plot(x, [r["step_median_ms"] for r in timed], marker=marker, color=color, lw=1.8, ms=7,
+                         label=f"{label}: median")
+            ax_step.plot(x, [r["step_max_ms"] for r in timed], marker=marker, color=color, lw=1, ls=":", mfc="none",
+                         ms=6, label=f"{label}: worst")
+        done = [r for r in mine if r.get("status") == "ok"]
+        if done:
+            ax_total.plot([r["world_landmarks"] for r in done], [r["total_time_s"] for r in done], marker=marker,
+                          color=color, lw=1.8, ms=7, label=label)
+            ax_ate.plot([r["world_landmarks"] for r in done], [r["ate_m"] for r in done], marker=marker, color=color,
+                        lw=1.8, ms=7, label=label)
+        killed = [r for r in mine if str(r.get("status", "")).startswith("killed")]
+        if killed:
+            limit = settings["ekf_kill"] if label == "ekf" else timeout
+            ax_total.plot([r.get("world_landmarks") or r["n"] for r in killed], [limit] * len(killed), marker="^",
+                          color=color, ls="none", ms=11, label=f"{label}: killed at {limit:.0f} s (total larger)")
+        for r in comp:
+            if r["method"] == label and r.get("step_median_ms") is not None:
+                value = r["late_median_ms"] if label == "ekf" else r["step_median_ms"]
+                ax_step.plot([r["landmarks"]], [value], marker="*", color=color, ms=16, ls="none", mec="k",
+                             label=f"{label}: {r['n']}-lm world cut at {r['truncate_landmarks']} seen"
+                                   + (" (last 10 %)" if label == "ekf" else ""))
+    ax_step.set(xscale="log", yscale="log", xlabel="landmarks (in the world; ★: in the EKF map)",
+                ylabel="time per step [ms]", title="Per-step wall time vs map size")
+    ax_total.axhline(TARGETS["target_total_s"], color="grey", ls="--", lw=1)
+    ax_total.text(ax_total.get_xlim()[0] if ax_total.lines else 100, TARGETS["target_total_s"] * 1.08,
+                  f"  target for 10k / 100k: {TARGETS['target_total_s']:.0f} s", color="grey", fontsize=9)
+    ax_total.set(xscale="log", yscale="log", xlabel="landmarks in the world", ylabel="total time [s] (steps + finalize)",
+                 title="Total run time vs map size")
+    ax_ate.set(xscale="log", xlabel="landmarks in the world", ylabel="ATE [m] (SE(2)-aligned RMSE, log scale)",
+               title="Accuracy vs map size")
+    ax_ate.set_yscale("log")
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
+    xs = sorted({r["world_landmarks"] for r in main if r.get("world_landmarks")})
+    for ax in (ax_step, ax_total, ax_ate):
+        if xs:
+            ax.xaxis.set_major_locator(FixedLocator(xs))
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:,.0f}"))
+            ax.xaxis.set_minor_locator(NullLocator())
+            ax.xaxis.set_minor_formatter(NullFormatter())
+    for ax in (ax_step, ax_total, ax_ate):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2 if ax is ax_step else 1,
+                  frameon=False)
+    fig.suptitle("Submap SLAM vs plain EKF-SLAM on procedural worlds (known association; one subprocess per run)", fontsize=12)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help=f"smoke run: sizes {QUICK_SIZES}, comparison at {QUICK_COMPARE_LANDMARKS}")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results",
+                        help="output directory (default: benchmarks/results)")
+    parser.add_argument("--ekf-budget", type=float, default=300.0,
+                        help="s; no EKF run at sizes past the first whose run exceeds it, nor where the prediction does "
+                             "(default 300; an EKF run is killed at 3× the budget)")
+    parser.add_argument("--timeout", type=float, default=TARGETS["target_total_s"],
+                        help="s; a submap run is killed after this (default 600, the issue's target)")
+    parser.add_argument("--sizes", type=int, nargs="+", help=f"world landmark targets (default {SIZES})")
+    parser.add_argument("--compare-landmarks", type=int,
+                        help=f"map size of ratio 2 (default {COMPARE_LANDMARKS}, --quick {QUICK_COMPARE_LANDMARKS})")
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    parser.add_argument("--_child", help=argparse.SUPPRESS)
+    parser.add_argument("--_child-out", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--_child-progress", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+
+    if args._child is not None:  # one run, inside the fresh subprocess
+        args._child_out.write_text(json.dumps(_json_safe(measure(json.loads(args._child), args._child_progress))))
+        return 0
+
+    from submap_slam.tables import markdown_table
+
+    sizes = sorted(args.sizes or (QUICK_SIZES if args.quick else SIZES))
+    compare_n = args.compare_landmarks or (QUICK_COMPARE_LANDMARKS if args.quick else COMPARE_LANDMARKS)
+    ekf_kill = 3 * args.ekf_budget
+    t_start = time.perf_counter()
+    info = machine_info()
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        info["gtsam"] = version("gtsam")
+    except PackageNotFoundError:
+        info["gtsam"] = None
+    info["library"] = library_fingerprint()
+    print(f"scaling: sizes {sizes}, steps: one pass (≥ {LONG_WORLD} landmarks: {STEPS_PER_LANDMARK}·n), "
+          f"comparison at {compare_n} landmarks, EKF budget {args.ekf_budget:.0f} s, submap time limit {args.timeout:.0f} s, "
+          f"{info['cpu_count']} CPUs, load {_fmt_load(info['load_average_start'])}", flush=True)
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+
+    def report(row):
+        rows.append(_finish(row, ekf_kill if row["method"] == "ekf" else args.timeout))
+        if row.get("status") == "ok":
+            print(f"  {row['method']:18s} n={row['world_label']:>14s}: {row['landmarks']:5d} lm, {row['steps']:6d} steps, "
+                  f"median {row['step_median_ms']:8.3f} ms, worst {row['step_max_ms']:8.1f} ms, total {row['total_time_s']:7.1f} s "
+                  f"(finalize {row['finalize_s']:.1f}), RSS {row['peak_rss_mb']:.0f} MB, ATE {row['ate_m']:.3f} m "
+                  f"[{time.perf_counter() - t_start:.0f} s]", flush=True)
+        else:
+            print(f"  {row['method']:18s} n={row['world_label']:>14s}: {row['status']} [{time.perf_counter() - t_start:.0f} s]", flush=True)
+
+    stopped: dict[str, str] = {}
+    for n in sizes:
+        for label, _, _ in METHODS:
+            spec = {"method": label, "n": n, "n_steps": steps_for(n), "seed": args.seed, "truncate_landmarks": None,
+                    "world": WORLD}
+            previous = [r for r in rows if r["method"] == label and not r.get("truncate_landmarks")]
+            is_ekf = label == "ekf"
+            if label in stopped and (is_ekf or n != max(sizes)):
+                report({**spec, "status": f"skipped: {stopped[label]}"})
+                continue
+            predicted = _predict(previous, n, steps_for(n), is_ekf)
+            limit = args.ekf_budget if is_ekf else args.timeout
+            if predicted is not None and predicted > limit and (is_ekf or n != max(sizes)):
+                why = f"predicted {predicted:.0f} s > {'budget' if is_ekf else 'time limit'} {limit:.0f} s"
+                stopped[label] = f"larger than n={n}, {why}"
+                notes.append(f"`{label}` not run at n ≥ {n}: {why} (from the n={previous[-1]['n']} run"
+                             + (", scaled by landmarks² × steps)" if is_ekf else ", growth exponent of the last two sizes)"))
+                report({**spec, "status": f"skipped: {why}"})
+                continue
+            row = run_child(spec, ekf_kill if is_ekf else args.timeout)
+            report(row)
+            if is_ekf and (row.get("status") != "ok" or row["total_time_s"] > args.ekf_budget):
+                stopped[label] = f"the n={n} run exceeded the budget"
+                notes.append(f"`ekf` stopped after n={n}: its run took {row.get('total_label') or row['status']} s "
+                             f"> budget {args.ekf_budget:.0f} s.")
+            elif not is_ekf and row.get("status") != "ok":
+                stopped[label] = f"the n={n} run was {row['status']}"
+                notes.append(f"`{label}` at n={n}: {row['status']}; larger sizes skipped except the target world.")
+
+    # Ratio 2: the largest world cut where ~compare_n landmarks have been seen, all three methods.
+    big = max((n for n in sizes if n > compare_n), default=None)
+    if big is not None:
+        for label, _, _ in METHODS:
+            spec = {"method": label, "n": big, "n_steps": steps_for(big), "seed": args.seed, "truncate_landmarks": compare_n,
+                    "world": WORLD}
+            report(run_child(spec, ekf_kill if label == "ekf" else args.timeout))
+        at = next((r for r in rows if r["method"] == "ekf" and r["n"] == compare_n and not r.get("truncate_landmarks")), None)
+        cut = next((r for r in rows if r.get("truncate_landmarks") and r.get("steps")), {})
+        why = (f"the EKF did not run the {compare_n}-landmark world ({at['status']})" if at is not None and at.get("status") != "ok"
+               else f"a world on which all three methods see the same steps while the EKF's map grows to ~{compare_n} landmarks")
+        notes.append(f"Ratio 2: {why}. All three methods also ran the {big}-landmark world cut after the first step at which "
+                     f"{compare_n} distinct landmarks had been seen ({cut.get('steps', '?')} steps); the EKF's per-step time is "
+                     f"its median over the last 10 % of those steps (its map then holds ~{int(0.9 * compare_n)}-{compare_n} "
+                     f"landmarks), the submap methods' their median over the whole cut run (their per-step work is bounded by "
+                     f"the submap size, not the map's).")
+    else:
+        notes.append(f"Ratio 2 not measured: no world larger than {compare_n} landmarks among the sizes.")
+
+    hashes = {r["library"]["sha256"] for r in rows if isinstance(r.get("library"), dict)}
+    if len(hashes - {info["library"]["sha256"]}) or len(hashes) > 1:
+        notes.append(f"WARNING: the library changed while the benchmark ran — the rows used {len(hashes)} different "
+                     f"versions of `submap_slam` (sha256 prefixes {sorted(hashes)}; at start {info['library']['sha256']}).")
+    h = headline(rows, sizes, compare_n, args.timeout)
+    info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    total_wall = time.perf_counter() - t_start
+    table = markdown_table(rows, COLUMNS)
+    detail = markdown_table(rows, DETAIL_COLUMNS)
+    print()
+    print(table)
+    print()
+    print(detail)
+    print()
+    print("\n".join(headline_lines(h)))
+    for note in notes:
+        print(f"- {note}")
+    print(f"total wall time: {total_wall:.0f} s")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    settings = {"quick": args.quick, "sizes": sizes, "steps_rule": f"one pass (n_steps=None); n ≥ {LONG_WORLD}: {STEPS_PER_LANDMARK}·n",
+                "compare_landmarks": compare_n, "seed": args.seed, "ekf_budget": args.ekf_budget, "ekf_kill": ekf_kill,
+                "timeout": args.timeout, "world": WORLD, "methods": {m[0]: {"method": m[1], "config": m[2]} for m in METHODS},
+                "late_fraction": LATE_FRACTION, "targets": TARGETS}
+    write_markdown(args.out / "scaling.md", table, detail, h, info, settings, notes, total_wall)
+    report_json = {"settings": settings, "machine": info, "headline": h, "notes": notes, "total_wall_s": total_wall, "rows": rows}
+    (args.out / "scaling.json").write_text(json.dumps(_json_safe(report_json), indent=2, allow_nan=False))
+    plot(args.out / "scaling.png", rows, settings)
+    print(f"wrote {args.out / 'scaling.md'}, {args.out / 'scaling.json'}, {args.out / 'scaling.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
