@@ -191,5 +191,8 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
 
 
 def _scalar_diagnostics(diagnostics: dict[str, Any]) -> dict[str, Any]:
-    """The counters of a diagnostics dict (per-step series are left out of metrics.json)."""
-    return {k: v for k, v in diagnostics.items() if isinstance(v, (int, float, str))}
+    """The counters and messages of a diagnostics dict (per-step series stay out of metrics.json)."""
+    def message_list(v):
+        return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+    return {k: v for k, v in diagnostics.items() if isinstance(v, (int, float, str)) or message_list(v)}

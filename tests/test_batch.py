@@ -127,34 +127,64 @@ def test_noise_free_data_give_the_truth_with_zero_error(sensor, initialisation):
 
 
 def test_cartesian_factor_jacobians_match_finite_differences():
+    """One grouped factor: two poses, a landmark seen twice from the first and once from the second."""
     sensor = CartesianSensor(0.2, 0.3)
-    est = BatchEstimator(_setup(OdometryModel(), sensor))
-    step = Step(1.0, 1.0, np.array([1.0, 0.5, 0.3]), _obs([[4.0, 1.0], [2.0, -3.0], [4.1, 0.9]], [5, 2, 5]))
-    est.process(step)
-    factor = est.graph.at(est.graph.size() - 1)
+    z = np.array([[4.0, 1.0], [2.0, -3.0], [4.1, 0.9], [0.5, 2.5]])
+    poses = np.array([pose_key(1), pose_key(1), pose_key(1), pose_key(2)])
+    lms = np.array([landmark_key(5), landmark_key(2), landmark_key(5), landmark_key(5)])
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.tile([0.2, 0.3], 4))
+    factor = batch_module._cartesian_factor(noise, poses, lms, z)
     values = gtsam.Values()
     values.insert(pose_key(1), gtsam.Pose2(0.7, -0.4, 1.1))
+    values.insert(pose_key(2), gtsam.Pose2(1.5, 0.2, -2.0))
     values.insert(landmark_key(5), np.array([3.0, 2.0]))
     values.insert(landmark_key(2), np.array([-1.0, 4.0]))
-    jac = factor.linearize(values)
-    A, _ = jac.jacobian()  # whitened [A | b] over the factor's keys
-    numeric = []
-    eps = 1e-6
-    for key, dim in zip(factor.keys(), [3, 2, 2]):
-        for i in range(dim):
+    A, _ = factor.linearize(values).jacobian()  # whitened, columns in the factor's key order
+    numeric, eps = [], 1e-6
+    for key in factor.keys():
+        is_pose = gtsam.Symbol(key).chr() == ord("x")
+        for i in range(3 if is_pose else 2):
             plus, minus = gtsam.Values(values), gtsam.Values(values)
-            d = np.zeros(dim); d[i] = eps
-            if dim == 3:
-                plus.update(key, values.atPose2(key).retract(d)); minus.update(key, values.atPose2(key).retract(-d))
+            d = np.zeros(3 if is_pose else 2)
+            d[i] = eps
+            if is_pose:
+                plus.update(key, values.atPose2(key).retract(d))
+                minus.update(key, values.atPose2(key).retract(-d))
             else:
-                plus.update(key, values.atPoint2(key) + d); minus.update(key, values.atPoint2(key) - d)
+                plus.update(key, values.atPoint2(key) + d)
+                minus.update(key, values.atPoint2(key) - d)
             numeric.append((factor.whitenedError(plus) - factor.whitenedError(minus)) / (2 * eps))
     np.testing.assert_allclose(A, np.array(numeric).T, atol=1e-6)
-    # and the error is the Cartesian model's
-    e = factor.unwhitenedError(values)
-    pose = from_pose2(values.atPose2(pose_key(1)))
-    expected = sensor.observe(pose, np.array([[3.0, 2.0], [-1.0, 4.0], [3.0, 2.0]])) - step.observations.z
-    np.testing.assert_allclose(e, expected.reshape(-1), atol=1e-12)
+    # the error is the Cartesian model's
+    expected = np.concatenate([
+        sensor.observe(from_pose2(values.atPose2(int(p))), values.atPoint2(int(l)))[0] - zi
+        for p, l, zi in zip(poses, lms, z)
+    ])
+    np.testing.assert_allclose(factor.unwhitenedError(values), expected, atol=1e-12)
+
+
+def test_cartesian_grouping_does_not_change_the_solution():
+    rng = np.random.default_rng(8)
+    motion, sensor = OdometryModel(), CartesianSensor(0.2, 0.1, max_range=100)
+    landmarks = rng.uniform(-10, 10, (6, 2))
+    pose, steps = np.zeros(3), []
+    for k in range(40):
+        u = np.array([0.5, 0.0, 0.15]) + rng.normal(0, 0.05, 3)
+        pose = motion.predict(pose, u, 1.0)
+        seen = np.flatnonzero(rng.random(6) < 0.3)
+        z = sensor.observe(pose, landmarks[seen]) + rng.normal(0, 0.15, (len(seen), 2))
+        steps.append(Step(float(k + 1), 1.0, u, _obs(z, seen)))
+    results = []
+    for size in (1, 5, 1000):
+        est, _ = _solve(_setup(motion, sensor), steps, {"cartesian_factor_size": size, "initialisation": "isam2"})
+        n_custom = sum(isinstance(est.graph.at(i), gtsam.CustomFactor) for i in range(est.graph.size()))
+        results.append((est.trajectory(), est.diagnostics()["final_error"], n_custom))
+    (poses1, covs1), err1, n1 = results[0]
+    assert n1 > results[1][2] > results[2][2] == 1
+    for (poses, covs), err, _ in results[1:]:
+        assert err == pytest.approx(err1, rel=1e-9)
+        np.testing.assert_allclose(poses, poses1, atol=1e-8)
+        np.testing.assert_allclose(covs, covs1, rtol=1e-6, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- the ML solution
@@ -189,7 +219,8 @@ def test_solution_is_a_stationary_point_and_matches_an_independent_gtsam_constru
     d = est.diagnostics()
     assert d["final_error"] < 0.1 * d["initial_error"]
     assert d["factors"] == 1 + len(toolbox0.steps) + toolbox0.num_observations
-    assert d["poses"] == len(toolbox0.steps) + 1 and d["landmarks"] == len(np.unique(np.concatenate([s.observations.landmark_id for s in toolbox0.steps])))
+    seen = np.unique(np.concatenate([s.observations.landmark_id for s in toolbox0.steps]))
+    assert d["poses"] == len(toolbox0.steps) + 1 and d["landmarks"] == len(seen)
     # re-optimising from the solution does not lower the error
     again = _lm(est.graph, est.solution)
     assert est.graph.error(again) > d["final_error"] * (1 - 1e-6)
@@ -399,3 +430,17 @@ def test_worse_isam2_start_falls_back_to_odometry(monkeypatch, toolbox0):
     d = est.diagnostics()
     assert d["initialisation_used"] == "odometry" and "worse than dead reckoning" in d["warnings"][0]
     assert d["initial_error"] == d["odometry_error"]
+
+
+def test_auto_initialisation_retries_from_isam2_when_lm_does_not_converge(toolbox0, toolbox0_batch):
+    steps = toolbox0.steps
+    setup = EstimatorSetup.from_dataset(toolbox0)
+    est, _ = _solve(setup, steps, {"max_iterations": 2, "covariances": False})  # default "auto"
+    d = est.diagnostics()
+    assert d["initialisation"] == "auto" and d["initialisation_used"] == "isam2"
+    assert "did not converge" in d["warnings"][0]
+    assert d["odometry_start_iterations"] == 2
+    assert d["final_error"] < d["odometry_start_final_error"]
+    reference = toolbox0_batch.diagnostics()
+    assert reference["initialisation_used"] == "odometry" and reference["iterations"] < 100
+    assert d["final_error"] == pytest.approx(reference["final_error"], rel=1e-6)

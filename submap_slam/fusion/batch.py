@@ -8,8 +8,9 @@ variable and solves the full nonlinear least-squares problem once, at :meth:`fin
 * one ``BetweenFactorPose2(x_k, x_k+1)`` per step from ``MotionModel.relative_motion``;
 * one factor per valid detection with a known landmark id: ``BearingRangeFactor2D`` for a
   :class:`~submap_slam.models.RangeBearingSensor`; for a :class:`~submap_slam.models.CartesianSensor`
-  (GTSAM's Python wrapper has no built-in pose-to-point factor) one Python ``CustomFactor`` per
-  *scan* holding all of its detections, so that Python factors stay few and large.
+  (GTSAM's Python wrapper has no built-in pose-to-point factor) Python ``CustomFactor`` objects,
+  each holding ``cartesian_factor_size`` consecutive detections, so that Python factors stay few
+  and large (see :class:`BatchConfig`).
 
 It is the accuracy ceiling the other methods are measured against (DESIGN.md, "Evaluation
 conventions"): same data, known association, all information used, smoothed over the whole run.
@@ -27,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..estimators import Estimator, EstimatorSetup, LandmarkMap
 from ..models import CartesianSensor
-from ..stream import UNKNOWN_ID, Step
+from ..stream import Step
 from .conversions import from_pose2, gaussian, landmark_key, pose_key, to_pose2
 
 __all__ = ["BatchConfig", "BatchEstimator", "pose_cov_body_to_world", "pose_cov_world_to_body"]
@@ -41,20 +42,25 @@ class BatchConfig(BaseModel):
             Dogleg from dead reckoning stalled on the 30 000-step procedural world (100
             iterations, 218 s, ½χ² 3.3e8 against LM's 1.22e5, ATE 224 m); both agree on the toolbox.
         initialisation: where the optimiser starts. ``"odometry"``: dead reckoning for the poses
-            and each landmark from its first sighting. ``"isam2"``: first an incremental iSAM2 pass
-            over the factors in time order (each new pose predicted from iSAM2's estimate of the
+            and each landmark from its first sighting. ``"isam2"``: an incremental iSAM2 pass over
+            the factors in time order (each new pose predicted from iSAM2's estimate of the
             previous one, each new landmark from its first sighting at that pose), then the batch
-            optimiser from iSAM2's estimate; if that estimate is worse than dead reckoning (iSAM2's
-            Gauss–Newton steps can diverge at a large loop closure) or iSAM2 throws, the start is
-            dead reckoning, with a warning. Default ``"odometry"``, from measurements (GTSAM 4.3,
-            seed 0): on every world tried LM from dead reckoning reached the optimum —
-            toolbox (3962 steps): 4–5 iterations, 0.15 s, the same ½χ² as from iSAM2 to 1e-11;
-            procedural, 1013 landmarks, 178 495 steps, 934 550 factors: ½χ² 7.6e10 → 7.53e5 in
-            29 iterations (184 s), ATE 0.025 m (odometry: 51 m); procedural, 2987 landmarks,
-            30 000 steps with one 3 km loop: 6.6e8 → 1.22e5 in 30 iterations (64 s), ATE 0.45 m
-            (odometry: 14 m). The iSAM2 pass costs more than it saves (toolbox: 1.2–3 s to save
-            0.2 s of LM) and is fragile: on the 30 000-step world it diverged at the loop closure
-            (½χ² 2e32 after 625 s), and with Cholesky it throws IndeterminantLinearSystem.
+            optimiser from iSAM2's estimate; if iSAM2 throws or its estimate is worse than dead
+            reckoning (its Gauss–Newton steps can diverge at a large loop closure), from dead
+            reckoning, with a warning. ``"auto"`` (default): from dead reckoning, and if the
+            optimiser stops at ``max_iterations`` again from an iSAM2 pass, keeping the lower ½χ².
+            Measured (GTSAM 4.3, seed 0, LM; times on a busy 2-core machine): neither start is
+            right everywhere —
+            toolbox (3962 steps): both reach ½χ² 2866.82 (to 1e-11); odometry 5 iterations,
+            0.15–0.4 s; iSAM2 1.2–3 s, then 2 iterations.
+            Procedural, 1013 landmarks, 178 495 steps, 934 550 factors: from odometry ½χ² 7.6e10 →
+            7.53e5 in 29 iterations (184 s), ATE 0.025 m (odometry alone: 51 m).
+            Procedural, 2987 landmarks, 30 000 steps, one 3 km loop: from odometry 6.6e8 → 1.22e5
+            in 30 iterations (64 s), ATE 0.45 m (odometry: 14 m); the iSAM2 pass diverged at the
+            loop closure (½χ² 2e32 after 625 s).
+            Victoria Park (6969 poses, 151 landmarks, Cartesian): from odometry LM stalls —
+            100 iterations (94 s), ½χ² 6.7e7 → 3.2e5; from iSAM2 (8.6 s) 3 iterations to 3038.76.
+            ``"auto"`` takes the cheap start when it works and pays for iSAM2 when it does not.
         max_iterations: outer iterations of the batch optimiser.
         relative_error_tol: stop when an iteration lowers ½χ² by less than this fraction. Keep it
             tight: with GTSAM's default (1e-5) LM stopped after 17 iterations on the 30 000-step
@@ -73,6 +79,13 @@ class BatchConfig(BaseModel):
             re-eliminates the top of the Bayes tree whatever its size, so one update per step is
             the slowest choice: 14 000 procedural steps took 132 s one step at a time, 17 s ten
             steps at a time, with QR.
+        cartesian_factor_size: with a :class:`~submap_slam.models.CartesianSensor`, detections (whole
+            scans, consecutive) per Python ``CustomFactor``. Inside GTSAM's optimisers every call
+            of a Python factor copies the whole ``Values`` (measured: 0.65 µs per variable per
+            call), so one factor per scan costs O(poses) each: on Victoria Park (6969 poses, 3331
+            scans with detections) a Gauss–Newton iteration took 12 s with one factor per scan.
+            Grouping bounds the number of calls; a group densely couples its poses and landmarks
+            in the elimination, which stays cheap for groups of tens of detections.
         covariances: compute the marginal covariance of every pose and landmark with
             ``gtsam.Marginals`` after the solve (28 s for the 178 495 poses and 1013 landmarks of
             the large procedural world, about 15 % of the solve); ``False`` leaves them NaN.
@@ -81,7 +94,7 @@ class BatchConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     optimizer: Literal["lm", "dogleg"] = "lm"
-    initialisation: Literal["odometry", "isam2"] = "odometry"
+    initialisation: Literal["auto", "odometry", "isam2"] = "auto"
     max_iterations: int = Field(100, ge=1)
     relative_error_tol: float = Field(1e-10, ge=0)
     absolute_error_tol: float = Field(1e-9, ge=0)
@@ -90,6 +103,7 @@ class BatchConfig(BaseModel):
     isam2_relinearize_threshold: float = Field(0.1, gt=0)
     isam2_relinearize_skip: int = Field(10, ge=1)
     isam2_update_every: int = Field(10, ge=1)
+    cartesian_factor_size: int = Field(32, ge=1)
     covariances: bool = True
 
 
@@ -115,37 +129,48 @@ def pose_cov_world_to_body(theta: float, cov_world: np.ndarray) -> np.ndarray:
     return A.T @ np.asarray(cov_world, dtype=float) @ A
 
 
-def _cartesian_factor(noise: gtsam.noiseModel.Base, pose_k: int, keys: list[int], rows: np.ndarray, z: np.ndarray):
-    """One ``CustomFactor`` for all Cartesian detections ``z (m, 2)`` of a scan.
+def _cartesian_factor(noise: gtsam.noiseModel.Base, pose_keys: np.ndarray, landmark_keys: np.ndarray, z: np.ndarray):
+    """One ``CustomFactor`` for Cartesian detections ``z (m, 2)`` taken from several poses.
 
-    ``keys`` are the distinct landmark keys; ``rows[i]`` is the position in ``keys`` of detection
-    ``i``'s landmark. Error (``2m``): ``R(θ)ᵀ (l_i − p) − z_i`` stacked; ``noise`` is ``2m``-dimensional.
+    Detection ``i`` sees landmark ``landmark_keys[i]`` from pose ``pose_keys[i]``; its error is
+    ``R(θ)ᵀ (l − p) − z_i`` (the robot-frame point), stacked into ``2m`` rows; ``noise`` is
+    ``2m``-dimensional. The factor's keys are the distinct poses, then the distinct landmarks.
     """
     m = len(z)
-    z_flat = z.reshape(-1)
+    poses, pose_row = np.unique(pose_keys, return_inverse=True)
+    landmarks, lm_row = np.unique(landmark_keys, return_inverse=True)
+    keys = [int(k) for k in poses] + [int(k) for k in landmarks]
+    n_p = len(poses)
+    z_flat = np.asarray(z, dtype=float).reshape(-1)
+    rows = np.arange(m)
 
     def error(factor, values, H):
-        pose = values.atPose2(pose_k)
-        c, s = math.cos(pose.theta()), math.sin(pose.theta())
-        lm = np.array([values.atPoint2(key) for key in keys])[rows]  # (m, 2)
-        d = lm - np.array([pose.x(), pose.y()])
+        P = np.array([[(q := values.atPose2(k)).x(), q.y(), q.theta()] for k in keys[:n_p]])[pose_row]
+        L = np.array([values.atPoint2(k) for k in keys[n_p:]])[lm_row]
+        c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
+        d = L - P[:, :2]
         q = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
         if H is not None:
-            # ∂q/∂ξ for the pose perturbed on the right by ξ = [v, ω]: [-I, (q_y, -q_x)ᵀ]
-            Hp = np.zeros((m, 2, 3))
-            Hp[:, 0, 0] = Hp[:, 1, 1] = -1.0
-            Hp[:, 0, 2] = q[:, 1]
-            Hp[:, 1, 2] = -q[:, 0]
-            H[0] = Hp.reshape(2 * m, 3)
-            Rt = np.array([[c, s], [-s, c]])
-            for j in range(len(keys)):
-                Hl = np.zeros((2 * m, 2))
-                for i in np.flatnonzero(rows == j):
-                    Hl[2 * i : 2 * i + 2] = Rt
-                H[j + 1] = Hl
+            # ∂q/∂ξ for a pose perturbed on the right by ξ = [v, ω]: [-I, (q_y, -q_x)ᵀ]; ∂q/∂l = R(θ)ᵀ
+            J = np.zeros((m, 2, 3 * n_p + 2 * len(landmarks)))
+            cp = 3 * pose_row
+            J[rows, 0, cp] = J[rows, 1, cp + 1] = -1.0
+            J[rows, 0, cp + 2] = q[:, 1]
+            J[rows, 1, cp + 2] = -q[:, 0]
+            cl = 3 * n_p + 2 * lm_row
+            J[rows, 0, cl], J[rows, 0, cl + 1] = c, s
+            J[rows, 1, cl], J[rows, 1, cl + 1] = -s, c
+            J = J.reshape(2 * m, -1)
+            for j in range(n_p):
+                H[j] = J[:, 3 * j : 3 * j + 3]
+            for j in range(len(landmarks)):
+                H[n_p + j] = J[:, 3 * n_p + 2 * j : 3 * n_p + 2 * j + 2]
         return q.reshape(-1) - z_flat
 
-    return gtsam.CustomFactor(noise, [pose_k, *keys], error)
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+_SOLVE_KEYS = ("initialisation_used", "initialisation_time", "initial_error", "optimisation_time", "iterations", "final_error")
 
 
 class BatchEstimator(Estimator):
@@ -154,8 +179,9 @@ class BatchEstimator(Estimator):
     ``process`` only builds the factor graph and the dead-reckoning initial values (no
     optimisation); ``finalize`` optimises (see :class:`BatchConfig`) and computes the marginal
     covariances. Association is by the dataset's landmark ids (``sees_landmark_ids`` is True):
-    detections with ``UNKNOWN_ID`` are dropped and counted (``unknown_id_dropped``), non-finite or
-    non-positive-range ones rejected and counted (``invalid_observations``).
+    detections with ``UNKNOWN_ID`` (any negative id) are dropped and counted
+    (``unknown_id_dropped``), non-finite or non-positive-range ones rejected and counted
+    (``invalid_observations``).
 
     With a :class:`~submap_slam.models.CartesianSensor` a detection's ``[range, bearing]`` fields
     carry its ``[x, y]`` in the robot frame; only non-finite detections are rejected then.
@@ -190,6 +216,7 @@ class BatchEstimator(Estimator):
         self._pose_covs: np.ndarray | None = None
         self._landmark_covs: dict[int, np.ndarray] = {}
         self._diag: dict[str, Any] = {"warnings": []}
+        self._cartesian_buffer: list[tuple[int, int, np.ndarray]] = []
 
     @staticmethod
     def _noise(cov: np.ndarray) -> gtsam.noiseModel.Base:
@@ -215,7 +242,7 @@ class BatchEstimator(Estimator):
             z, ids = np.column_stack([obs.range[idx], obs.bearing[idx]]), obs.landmark_id[idx]
         else:
             idx, z, ids = self._valid(step)
-        known = ids != UNKNOWN_ID
+        known = ids >= 0  # UNKNOWN_ID (-1), or any other negative id, carries no association
         self.unknown_id_dropped += int(len(ids) - np.count_nonzero(known))
         return idx[known], z[known], ids[known].astype(np.int64)
 
@@ -260,9 +287,9 @@ class BatchEstimator(Estimator):
                     new.append((lid, zi))
                     self.initial.insert(landmark_key(lid), setup.sensor.inverse(pose, zi)[0])
             if self._cartesian:
-                keys, rows = np.unique(ids, return_inverse=True)
-                noise = self._noise(np.kron(np.eye(len(ids)), self._R))
-                self.graph.add(_cartesian_factor(noise, xk, [landmark_key(int(i)) for i in keys], rows, z))
+                self._cartesian_buffer.extend((xk, landmark_key(lid), zi) for zi, lid in zip(z, ids.tolist()))
+                if len(self._cartesian_buffer) >= self.config.cartesian_factor_size:
+                    self._flush_cartesian()
             else:
                 for (r, b), lid in zip(z.tolist(), ids.tolist()):
                     self.graph.add(
@@ -270,6 +297,17 @@ class BatchEstimator(Estimator):
                     )
         self._step_factors.append(self.graph.size())
         return labels
+
+    def _flush_cartesian(self) -> None:
+        """Turn the buffered Cartesian detections (whole scans) into one ``CustomFactor``."""
+        buffer, self._cartesian_buffer = self._cartesian_buffer, []
+        if not buffer:
+            return
+        pose_keys = np.array([b[0] for b in buffer], dtype=np.int64)
+        lm_keys = np.array([b[1] for b in buffer], dtype=np.int64)
+        z = np.array([b[2] for b in buffer], dtype=float)
+        noise = self._noise(np.kron(np.eye(len(z)), self._R))
+        self.graph.add(_cartesian_factor(noise, pose_keys, lm_keys, z))
 
     # ------------------------------------------------------------------ solving
 
@@ -328,6 +366,9 @@ class BatchEstimator(Estimator):
         """Optimise the whole graph and compute the marginals (once; later calls do nothing)."""
         if self._solution is not None:
             return
+        if self._cartesian_buffer:  # the last detections: their factor belongs to the last step
+            self._flush_cartesian()
+            self._step_factors[-1] = self.graph.size()
         cfg = self.config
         diag = self._diag
         warnings: list[str] = diag["warnings"]
@@ -339,35 +380,58 @@ class BatchEstimator(Estimator):
             landmarks=len(self._landmark_ids),
             odometry_error=float(self.graph.error(self.initial)),
         )
-        start, used = self.initial, "odometry"
-        t0 = time.perf_counter()
-        if cfg.initialisation == "isam2":
-            try:
-                estimate = self._isam2_estimate()
-                error = float(self.graph.error(estimate))
-                if np.isfinite(error) and error <= diag["odometry_error"]:
-                    start, used = estimate, "isam2"
+        solution = self._solve_from_isam2() if cfg.initialisation == "isam2" else None
+        if solution is None:
+            solution = self._solve_from(self.initial, "odometry", 0.0)
+            if cfg.initialisation == "auto" and diag["iterations"] >= cfg.max_iterations:
+                first = {k: diag[k] for k in _SOLVE_KEYS}
+                warnings.append(
+                    f"{cfg.optimizer} from dead reckoning did not converge in {cfg.max_iterations} iterations "
+                    f"(½χ² {first['final_error']:.6g}); solved again from an iSAM2 pass"
+                )
+                diag.update({f"odometry_start_{k}": first[k] for k in ("final_error", "iterations", "optimisation_time")})
+                retry = self._solve_from_isam2()
+                if retry is not None and diag["final_error"] < first["final_error"]:
+                    solution = retry
                 else:
-                    warnings.append(f"iSAM2 estimate (½χ² {error:.6g}) is worse than dead reckoning; started from odometry")
-            except RuntimeError as exc:  # IndeterminantLinearSystem and friends
-                warnings.append(f"iSAM2 initialisation failed ({exc}); started from odometry")
-        diag["initialisation_time"] = time.perf_counter() - t0
-        diag["initialisation_used"] = used
-        diag["initial_error"] = float(self.graph.error(start))
-        t0 = time.perf_counter()
-        try:
-            solution, iterations = self._optimise(start)
-        except RuntimeError as exc:
-            warnings.append(f"{cfg.optimizer} optimisation failed ({exc}); kept the initial estimate")
-            solution, iterations = start, 0
-        diag["optimisation_time"] = time.perf_counter() - t0
-        diag["iterations"] = iterations
-        diag["final_error"] = float(self.graph.error(solution))
+                    if retry is not None:
+                        warnings.append("the iSAM2 start did no better; kept the solution from dead reckoning")
+                    diag.update(first)
         self._solution = solution
         self._poses = list(gtsam.utilities.extractPose2(solution))
         t0 = time.perf_counter()
         self._compute_covariances(solution)
         diag["covariance_time"] = time.perf_counter() - t0
+
+    def _solve_from(self, start: gtsam.Values, used: str, init_time: float) -> gtsam.Values:
+        """Run the batch optimiser from ``start``; record where it started and how it went."""
+        diag, cfg = self._diag, self.config
+        diag.update(initialisation_used=used, initialisation_time=init_time, initial_error=float(self.graph.error(start)))
+        t0 = time.perf_counter()
+        try:
+            solution, iterations = self._optimise(start)
+        except RuntimeError as exc:
+            diag["warnings"].append(f"{cfg.optimizer} optimisation failed ({exc}); kept the initial estimate")
+            solution, iterations = start, 0
+        diag.update(optimisation_time=time.perf_counter() - t0, iterations=iterations,
+                    final_error=float(self.graph.error(solution)))
+        return solution
+
+    def _solve_from_isam2(self) -> gtsam.Values | None:
+        """The optimiser started from an iSAM2 pass; ``None`` (and a warning) if iSAM2 throws or
+        its estimate is worse than dead reckoning."""
+        warnings = self._diag["warnings"]
+        t0 = time.perf_counter()
+        try:
+            estimate = self._isam2_estimate()
+        except RuntimeError as exc:  # IndeterminantLinearSystem and friends
+            warnings.append(f"iSAM2 initialisation failed ({exc}); started from odometry")
+            return None
+        error = float(self.graph.error(estimate))
+        if not (np.isfinite(error) and error <= self._diag["odometry_error"]):
+            warnings.append(f"iSAM2 estimate (½χ² {error:.6g}) is worse than dead reckoning; started from odometry")
+            return None
+        return self._solve_from(estimate, "isam2", time.perf_counter() - t0)
 
     def _compute_covariances(self, solution: gtsam.Values) -> None:
         n = len(self._poses)
