@@ -39,3 +39,30 @@ def test_world_covariance_rotates_the_body_frame_marginal():
     body = np.diag([4.0, 1.0, 0.5])
     world = world_covariance(np.pi / 2, body)
     np.testing.assert_allclose(world, np.diag([1.0, 4.0, 0.5]), atol=1e-12)
+
+
+def test_a_failed_cholesky_update_is_redone_with_qr_and_reported():
+    graph = IncrementalGraph("isam2")
+    reference = IncrementalGraph("lm")
+    chain(reference, 4)
+
+    class FailingOnce:
+        def __init__(self, isam):
+            self.isam, self.failed = isam, False
+
+        def update(self, *args):
+            if not self.failed:
+                self.failed = True
+                raise RuntimeError("Indeterminate linear system detected while working near variable b2")
+            return self.isam.update(*args)
+
+        def __getattr__(self, name):
+            return getattr(self.isam, name)
+
+    graph.isam = FailingOnce(graph.isam)
+    chain(graph, 4)
+    assert "rebuilt with QR" in graph.warnings[0]
+    graph.optimize_batch()
+    reference.optimize_batch()
+    for i in range(5):
+        assert graph.estimate.atPose2(base_key(i)).equals(reference.estimate.atPose2(base_key(i)), 1e-5)

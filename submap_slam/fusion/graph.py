@@ -37,11 +37,16 @@ class IncrementalGraph:
         self._new_graph = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self.warnings: list[str] = []
+        self._relinearize = (relinearize_threshold, relinearize_skip)
         if solver == "isam2":
-            params = gtsam.ISAM2Params()
-            params.setRelinearizeThreshold(relinearize_threshold)
-            params.relinearizeSkip = relinearize_skip
-            self.isam = gtsam.ISAM2(params)
+            self.isam = self._new_isam2("CHOLESKY")
+
+    def _new_isam2(self, factorization: str) -> gtsam.ISAM2:
+        params = gtsam.ISAM2Params()
+        params.setFactorization(factorization)
+        params.setRelinearizeThreshold(self._relinearize[0])
+        params.relinearizeSkip = self._relinearize[1]
+        return gtsam.ISAM2(params)
 
     def add(self, factor: gtsam.NonlinearFactor) -> None:
         self.graph.add(factor)
@@ -58,7 +63,13 @@ class IncrementalGraph:
     def update(self) -> None:
         """Solve with the queued factors and values."""
         if self.solver == "isam2":
-            self.isam.update(self._new_graph, self._new_values)
+            try:
+                self.isam.update(self._new_graph, self._new_values)
+            except RuntimeError as e:  # IndeterminantLinearSystem: Cholesky on a near-singular system
+                reason = str(e).strip().splitlines()[0]
+                self.warnings.append(f"iSAM2 (Cholesky) failed: {reason}; rebuilt with QR from the current estimate")
+                self.isam = self._new_isam2("QR")
+                self.isam.update(self.graph, self.estimate)
             self.estimate = self.isam.calculateEstimate()
         else:
             self.estimate = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate).optimize()
