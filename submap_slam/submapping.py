@@ -35,9 +35,18 @@ from scipy.stats import chi2
 
 from .association.ccda import CCDAConfig, fit_se2, match_maps
 from .estimators import EKFConfig, EKFSlamEstimator, Estimator, EstimatorSetup, LandmarkMap
-from .fusion.conversions import base_key, from_pose2, gaussian, landmark_key, robust, to_pose2
+from .fusion.conversions import (
+    base_key,
+    from_pose2,
+    gaussian,
+    landmark_key,
+    pose_cov_body_to_world,
+    pose_cov_world_to_body,
+    robust,
+    to_pose2,
+)
 from .fusion.factors import submap_factor
-from .fusion.graph import IncrementalGraph, world_covariance
+from .fusion.graph import IncrementalGraph
 from .fusion.smoothing import smooth_submap_path
 from .geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points
 from .submap import ClosingPolicy, Submap
@@ -98,13 +107,6 @@ class SubmapConfig(BaseModel):
     covariances: bool = True
     smooth_paths: bool = True
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
-
-
-def _tangent_cov(pose: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """Covariance of ``[x, y, θ]`` numbers of a relative pose → GTSAM's tangent at that pose."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    M = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    return M @ cov @ M.T
 
 
 def _compose_many(base: np.ndarray, base_cov: np.ndarray, poses: np.ndarray, covs: np.ndarray):
@@ -235,7 +237,7 @@ class SubmapEstimator(Estimator):
             keys = [landmark_key(g) for g in gids.tolist()]
             factor = submap_factor(base_key(j), base_key(j + 1), keys, submap.state, submap.cov)
         else:
-            noise = gaussian(_tangent_cov(submap.end_pose, submap.end_cov))
+            noise = gaussian(pose_cov_world_to_body(submap.end_pose[2], submap.end_cov))
             factor = gtsam.BetweenFactorPose2(base_key(j), base_key(j + 1), to_pose2(submap.end_pose), noise)
         self.graph.add(factor)
         self._own_factors.append(factor)
@@ -383,7 +385,7 @@ class SubmapEstimator(Estimator):
 
     def _add_loop_factor(self, i: int, j: int, transform: np.ndarray, cov: np.ndarray) -> None:
         lc = self.config.loop_closure
-        noise = robust(gaussian(_tangent_cov(transform, cov)), lc.robust_kernel, lc.kernel_threshold)
+        noise = robust(gaussian(pose_cov_world_to_body(transform[2], cov)), lc.robust_kernel, lc.kernel_threshold)
         self.graph.add(gtsam.BetweenFactorPose2(base_key(i), base_key(j), to_pose2(transform), noise))
 
     def _known_loop_closures(self, submap: Submap) -> None:
@@ -475,12 +477,12 @@ class SubmapEstimator(Estimator):
             cov = marginals.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
             joints.append(cov)
             for n, i in enumerate((submap.index, submap.index + 1)):
-                bases.setdefault(i, world_covariance(self._base(i)[2], cov[3 * n : 3 * n + 3, 3 * n : 3 * n + 3]))
+                bases.setdefault(i, pose_cov_body_to_world(self._base(i)[2], cov[3 * n : 3 * n + 3, 3 * n : 3 * n + 3]))
             for n, key in enumerate(keys[2:]):
                 r = 6 + 2 * n
                 landmarks.setdefault(gtsam.Symbol(key).index(), cov[r : r + 2, r : r + 2])
         if not self.submaps:
-            bases[0] = world_covariance(self._base(0)[2], marginals.marginalCovariance(base_key(0)))
+            bases[0] = pose_cov_body_to_world(self._base(0)[2], marginals.marginalCovariance(base_key(0)))
         return {"bases": bases, "landmarks": landmarks, "joint": joints}
 
     def _base_cov(self, i: int) -> np.ndarray:

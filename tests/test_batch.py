@@ -16,7 +16,8 @@ from submap_slam import metrics
 from submap_slam.datasets import load_dataset
 from submap_slam.estimators import EstimatorSetup, make_estimator
 from submap_slam.fusion import batch as batch_module
-from submap_slam.fusion.batch import BatchEstimator, pose_cov_body_to_world, pose_cov_world_to_body
+from submap_slam.fusion.batch import BatchEstimator
+from submap_slam.fusion.conversions import pose_cov_body_to_world, pose_cov_world_to_body
 from submap_slam.fusion.conversions import REGULARISATION, from_pose2, gaussian, landmark_key, pose_key, to_pose2
 from submap_slam.models import CarModel, CartesianSensor, OdometryModel, RangeBearingSensor
 from submap_slam.runner import evaluate, run

@@ -3,8 +3,8 @@
 import gtsam
 import numpy as np
 
-from submap_slam.fusion.conversions import base_key, gaussian, to_pose2
-from submap_slam.fusion.graph import IncrementalGraph, world_covariance
+from submap_slam.fusion.conversions import base_key, gaussian, pose_cov_body_to_world, to_pose2
+from submap_slam.fusion.graph import IncrementalGraph
 
 
 def chain(graph: IncrementalGraph, n: int, with_prior: bool = True):
@@ -37,7 +37,7 @@ def test_marginals_of_a_graph_without_gauge_are_reported_missing():
 
 def test_world_covariance_rotates_the_body_frame_marginal():
     body = np.diag([4.0, 1.0, 0.5])
-    world = world_covariance(np.pi / 2, body)
+    world = pose_cov_body_to_world(np.pi / 2, body)
     np.testing.assert_allclose(world, np.diag([1.0, 4.0, 0.5]), atol=1e-12)
 
 

@@ -281,7 +281,7 @@ def test_truth_file_with_other_pose_ids_is_an_error(tmp_path):
         (f"LANDMARK 1 8 1.0 2.0 {SQRT_LM} 0", "got 8 (extra columns)"),
         (f"ODOMETRY 1 3 1.0 abc 0.0 {SQRT_ODO}", "ODOMETRY column 4 (dy) is 'abc'; expected a number"),
         (f"ODOMETRY 1 3 nan 0.0 0.0 {SQRT_ODO}", "ODOMETRY column 3 (dx) is 'nan'; expected a finite number"),
-        (f"LANDMARK 1 8 1.0 2.0 inf 0 1", "LANDMARK column 5 (s11) is 'inf'; expected a finite number"),
+        ("LANDMARK 1 8 1.0 2.0 inf 0 1", "LANDMARK column 5 (s11) is 'inf'; expected a finite number"),
         (f"LANDMARK 1 8 NaN 2.0 {SQRT_LM}", "LANDMARK column 3 (x) is 'NaN'; expected a finite number"),
         (f"ODOMETRY 1 3.5 1.0 0.0 0.0 {SQRT_ODO}", "ODOMETRY id2 is 3.5; expected an integer"),
         (f"LANDMARK 1 0 1.0 2.0 {SQRT_LM}", "LANDMARK id 0 is already a pose id (line 1)"),
@@ -295,7 +295,7 @@ def test_truth_file_with_other_pose_ids_is_an_error(tmp_path):
         ),
         (f"LANDMARK 4 8 1.0 2.0 {SQRT_LM}", "pose 4 has not been reached by the odometry (the latest pose is 1)"),
         (
-            f"ODOMETRY 1 3 1.0 0.0 0.0 0 0 0 500 0 500",
+            "ODOMETRY 1 3 1.0 0.0 0.0 0 0 0 500 0 500",
             "ODOMETRY/EDGE2 square-root information has a zero on its diagonal",
         ),
     ],

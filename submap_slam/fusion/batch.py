@@ -18,7 +18,6 @@ conventions"): same data, known association, all information used, smoothed over
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, Literal
 
@@ -29,9 +28,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..estimators import Estimator, EstimatorSetup, LandmarkMap
 from ..models import CartesianSensor
 from ..stream import Step
-from .conversions import from_pose2, gaussian, landmark_key, pose_key, to_pose2
+from .conversions import from_pose2, gaussian, landmark_key, pose_cov_body_to_world, pose_cov_world_to_body, pose_key, to_pose2
 
-__all__ = ["BatchConfig", "BatchEstimator", "pose_cov_body_to_world", "pose_cov_world_to_body"]
+__all__ = ["BatchConfig", "BatchEstimator"]
 
 
 class BatchConfig(BaseModel):
@@ -107,26 +106,6 @@ class BatchConfig(BaseModel):
     covariances: bool = True
 
 
-def _pose_jacobian(theta: float) -> np.ndarray:
-    """``blockdiag(R(θ), 1)``: maps a body-frame tangent ``[vx, vy, ω]`` to a world ``[dx, dy, dθ]``."""
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def pose_cov_body_to_world(theta: float, cov_body: np.ndarray) -> np.ndarray:
-    """World-frame ``[x, y, θ]`` covariance of a pose from GTSAM's body-frame (tangent) one.
-
-    GTSAM perturbs a ``Pose2`` on the right, ``x ⊕ ξ``, so to first order the world position moves
-    by ``R(θ) ξ_xy`` and the heading by ``ξ_θ``: ``Σ_world = A Σ_body Aᵀ``, ``A = blockdiag(R(θ), 1)``.
-    """
-    A = _pose_jacobian(theta)
-    return A @ np.asarray(cov_body, dtype=float) @ A.T
-
-
-def pose_cov_world_to_body(theta: float, cov_world: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`pose_cov_body_to_world`: ``Σ_body = Aᵀ Σ_world A``."""
-    A = _pose_jacobian(theta)
-    return A.T @ np.asarray(cov_world, dtype=float) @ A
 
 
 def _cartesian_factor(noise: gtsam.noiseModel.Base, pose_keys: np.ndarray, landmark_keys: np.ndarray, z: np.ndarray):

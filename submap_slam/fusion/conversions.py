@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 
-__all__ = ["pose_key", "landmark_key", "base_key", "to_pose2", "from_pose2", "gaussian", "robust", "REGULARISATION"]
+__all__ = ["pose_cov_body_to_world", "pose_cov_world_to_body", "pose_key", "landmark_key", "base_key", "to_pose2", "from_pose2", "gaussian", "robust", "REGULARISATION"]
 
 REGULARISATION = 1e-7
 """Added to the diagonal of covariances given to GTSAM: a step's covariance from (v, ω) is rank 2,
@@ -54,3 +56,25 @@ def robust(noise: gtsam.noiseModel.Base, kernel: str | None, threshold: float) -
     if kernel not in estimators:
         raise ValueError(f"unknown robust kernel {kernel!r}; choose one of: {', '.join(estimators)}")
     return gtsam.noiseModel.Robust.Create(estimators[kernel].Create(threshold), noise)
+
+
+def _pose_jacobian(theta: float) -> np.ndarray:
+    """``blockdiag(R(θ), 1)``: maps a body-frame tangent ``[vx, vy, ω]`` to a world ``[dx, dy, dθ]``."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def pose_cov_body_to_world(theta: float, cov_body: np.ndarray) -> np.ndarray:
+    """World-frame ``[x, y, θ]`` covariance of a pose from GTSAM's body-frame (tangent) one.
+
+    GTSAM perturbs a ``Pose2`` on the right, ``x ⊕ ξ``, so to first order the world position moves
+    by ``R(θ) ξ_xy`` and the heading by ``ξ_θ``: ``Σ_world = A Σ_body Aᵀ``, ``A = blockdiag(R(θ), 1)``.
+    """
+    A = _pose_jacobian(theta)
+    return A @ np.asarray(cov_body, dtype=float) @ A.T
+
+
+def pose_cov_world_to_body(theta: float, cov_world: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`pose_cov_body_to_world`: ``Σ_body = Aᵀ Σ_world A``."""
+    A = _pose_jacobian(theta)
+    return A.T @ np.asarray(cov_world, dtype=float) @ A

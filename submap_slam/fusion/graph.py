@@ -5,16 +5,8 @@ from __future__ import annotations
 from typing import Literal
 
 import gtsam
-import numpy as np
 
-__all__ = ["IncrementalGraph", "world_covariance"]
-
-
-def world_covariance(theta: float, cov_body: np.ndarray) -> np.ndarray:
-    """A Pose2 marginal (body frame, GTSAM's tangent) as the covariance of ``[x, y, θ]`` numbers."""
-    c, s = np.cos(theta), np.sin(theta)
-    A = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return A @ cov_body @ A.T
+__all__ = ["IncrementalGraph"]
 
 
 class IncrementalGraph:

@@ -19,8 +19,7 @@ import gtsam
 import numpy as np
 
 from ..models import CartesianSensor
-from .conversions import from_pose2, gaussian, landmark_key, pose_key, to_pose2
-from .graph import world_covariance
+from .conversions import from_pose2, gaussian, landmark_key, pose_cov_body_to_world, pose_key, to_pose2
 
 __all__ = ["observation_factors", "local_coordinates_prior", "smooth_submap_path"]
 
@@ -139,5 +138,5 @@ def smooth_submap_path(
     solution = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
     poses = np.array([from_pose2(solution.atPose2(pose_key(first_pose + t))) for t in range(k + 1)])
     marginals = gtsam.Marginals(graph, solution)
-    covs = np.array([world_covariance(p[2], marginals.marginalCovariance(pose_key(first_pose + t))) for t, p in enumerate(poses)])
+    covs = np.array([pose_cov_body_to_world(p[2], marginals.marginalCovariance(pose_key(first_pose + t))) for t, p in enumerate(poses)])
     return poses, covs
