@@ -53,6 +53,7 @@ import argparse
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -395,14 +396,41 @@ def run_child(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
         except subprocess.CalledProcessError as err:
             text = err_path.read_text()
             sys.stderr.write(text)
-            last = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith(" ")]
-            row = {**spec, "status": f"failed (exit code {err.returncode})", "error": last[-1][:300] if last else None,
-                   "stderr_tail": text[-3000:]}
+            row = {**spec, "returncode": err.returncode, "stderr_tail": text[-4000:]}
             if progress.exists():
-                row.update({k: v for k, v in json.loads(progress.read_text()).items() if k not in ("elapsed_s",)})
-                row["status"] += f" in {row.get('phase')}: {row['error'] or ''}"[:200]
+                done = json.loads(progress.read_text())
+                row.update({k: v for k, v in done.items() if k not in ("elapsed_s",)})
+                row["steps"] = done.get("steps_done")
         row["child_wall_s"] = time.perf_counter() - t0
+        if "stderr_tail" in row:
+            _failure_status(row)
         return row
+
+
+def _error_line(text: str) -> str | None:
+    """The exception of a Python traceback, its message lines joined (GTSAM's span several lines)."""
+    lines = text.splitlines()
+    start = max((i for i, ln in enumerate(lines) if re.match(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt)\b", ln)),
+                default=None)
+    if start is None:
+        return next((ln.strip() for ln in reversed(lines) if ln.strip()), None)
+    message = [lines[start].strip()]
+    for ln in lines[start + 1:]:
+        if not ln.strip():
+            if len(message) > 1:
+                break
+            continue
+        message.append(ln.strip())
+    return " ".join(message)[:200]
+
+
+def _failure_status(row: dict[str, Any]) -> None:
+    """``status`` and ``error`` of a run whose subprocess failed, from its stderr and progress file."""
+    row["error"] = _error_line(row.get("stderr_tail", ""))
+    where = (f"in {row['phase']}" + (f" at step {row['steps_done']}/{row['steps_total']}" if row.get("phase") == "steps" else "")
+             if row.get("phase") else "")
+    after = f" after {row['child_wall_s']:.0f} s" if row.get("child_wall_s") else ""
+    row["status"] = f"failed {where}{after}: {row['error']}"
 
 
 def _label_world(row: dict[str, Any]) -> str:
@@ -499,8 +527,9 @@ def headline_lines(h: dict[str, Any]) -> list[str]:
             f"submap median {_fmt(e['submap_median_ms'], '.3f')} ms): **{_fmt(e['ratio'], '.1f')}** (CPU time: {_fmt(e['cpu_ratio'], '.1f')}; "
             f"against the submap median on the full {e['compare_landmarks']}-landmark world: {_fmt(e['ratio_vs_full_world'], '.1f')}; "
             f"target ≥ {e['target_min']:.0f}: {'met' if ok2 else 'MISSED' if e['ratio'] else 'not measured'})")
-        total = (f"{t['total_s']:.0f} s" if t["status"] == "ok" else f"> {t['timeout_s']:.0f} s ({t['status']})"
-                 if t["status"] else "not run")
+        status = t["status"] or ""
+        total = (f"{t['total_s']:.0f} s" if status == "ok" else f"> {t['timeout_s']:.0f} s ({status})"
+                 if status.startswith("killed") else f"did not finish — {status}" if status else "not run")
         steps = t["steps"] or (f"one-pass ({t['run_steps']})" if t.get("run_steps") else "one-pass")
         lines.append(f"3. total time of the {t['n']}-landmark, {steps}-step world: **{total}** "
                      f"(target < {t['target_s']:.0f} s: {'met' if t['met'] else 'MISSED' if t['status'] else 'not measured'})")
@@ -586,6 +615,10 @@ def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
                          label=f"{label}: median")
             ax_step.plot(x, [r["step_max_ms"] for r in timed], marker=marker, color=color, lw=1, ls=":", mfc="none",
                          ms=6, label=f"{label}: worst")
+            partial = [(xi, r["step_median_ms"]) for xi, r in zip(x, timed) if r.get("status") != "ok"]
+            if partial:
+                ax_step.plot(*zip(*partial), marker="o", ms=16, mfc="none", mec=color, ls="none", mew=1.5,
+                             label=f"{label}: run stopped part-way (its completed steps)")
         done = [r for r in mine if r.get("status") == "ok"]
         if done:
             ax_total.plot([r["world_landmarks"] for r in done], [r["total_time_s"] for r in done], marker=marker,
@@ -597,6 +630,11 @@ def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
             limit = settings["ekf_kill"] if label == "ekf" else timeout
             ax_total.plot([r.get("world_landmarks") or r["n"] for r in killed], [limit] * len(killed), marker="^",
                           color=color, ls="none", ms=11, label=f"{label}: killed at {limit:.0f} s (total larger)")
+        failed = [r for r in mine if str(r.get("status", "")).startswith("failed") and r.get("child_wall_s")]
+        for r in failed:
+            ax_total.plot([r.get("world_landmarks") or r["n"]], [r["child_wall_s"]], marker="X", color=color, ls="none",
+                          ms=12, mec="k", label=f"{label}: crashed after {r['child_wall_s']:.0f} s"
+                                                + (f" (step {r['steps_done']:,} of {r['steps_total']:,})" if r.get("steps_done") else ""))
         for r in comp:
             if r["method"] == label and r.get("step_median_ms") is not None:
                 value = r["late_median_ms"] if label == "ekf" else r["step_median_ms"]
@@ -606,8 +644,10 @@ def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
     ax_step.set(xscale="log", yscale="log", xlabel="landmarks (in the world; ★: in the EKF map)",
                 ylabel="time per step [ms]", title="Per-step wall time vs map size")
     ax_total.axhline(TARGETS["target_total_s"], color="grey", ls="--", lw=1)
-    ax_total.text(ax_total.get_xlim()[0] if ax_total.lines else 100, TARGETS["target_total_s"] * 1.08,
-                  f"  target for 10k / 100k: {TARGETS['target_total_s']:.0f} s", color="grey", fontsize=9)
+    from matplotlib.transforms import blended_transform_factory
+
+    ax_total.text(0.02, TARGETS["target_total_s"] * 1.1, f"target for the 10k / 100k world: {TARGETS['target_total_s']:.0f} s",
+                  color="grey", fontsize=9, transform=blended_transform_factory(ax_total.transAxes, ax_total.transData))
     ax_total.set(xscale="log", yscale="log", xlabel="landmarks in the world", ylabel="total time [s] (steps + finalize)",
                  title="Total run time vs map size")
     ax_ate.set(xscale="log", xlabel="landmarks in the world", ylabel="ATE [m] (SE(2)-aligned RMSE, log scale)",
@@ -619,7 +659,7 @@ def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
     for ax in (ax_step, ax_total, ax_ate):
         if xs:
             ax.xaxis.set_major_locator(FixedLocator(xs))
-            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:,.0f}"))
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v / 1000:.1f}k" if v >= 1000 else f"{v:.0f}"))
             ax.xaxis.set_minor_locator(NullLocator())
             ax.xaxis.set_minor_formatter(NullFormatter())
     for ax in (ax_step, ax_total, ax_ate):
@@ -646,6 +686,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--compare-landmarks", type=int,
                         help=f"map size of ratio 2 (default {COMPARE_LANDMARKS}, --quick {QUICK_COMPARE_LANDMARKS})")
     parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    parser.add_argument("--render", type=Path, metavar="JSON",
+                        help="write the outputs again from a scaling.json of an earlier run (no run)")
     parser.add_argument("--_child", help=argparse.SUPPRESS)
     parser.add_argument("--_child-out", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--_child-progress", type=Path, help=argparse.SUPPRESS)
@@ -655,7 +697,9 @@ def main(argv: list[str] | None = None) -> int:
         args._child_out.write_text(json.dumps(_json_safe(measure(json.loads(args._child), args._child_progress))))
         return 0
 
-    from submap_slam.tables import markdown_table
+    if args.render is not None:
+        rerender(args.render, args.out)
+        return 0
 
     sizes = sorted(args.sizes or (QUICK_SIZES if args.quick else SIZES))
     compare_n = args.compare_landmarks or (QUICK_COMPARE_LANDMARKS if args.quick else COMPARE_LANDMARKS)
@@ -712,7 +756,8 @@ def main(argv: list[str] | None = None) -> int:
                              f"> budget {args.ekf_budget:.0f} s.")
             elif not is_ekf and row.get("status") != "ok":
                 stopped[label] = f"the n={n} run was {row['status']}"
-                notes.append(f"`{label}` at n={n}: {row['status']}; larger sizes skipped except the target world.")
+                notes.append(f"`{label}` at n={n}: {row['status']}"
+                             + ("; larger sizes skipped except the target world." if n != max(sizes) else "."))
 
     # Ratio 2: the largest world cut where ~compare_n landmarks have been seen, all three methods.
     big = max((n for n in sizes if n > compare_n), default=None)
@@ -737,9 +782,20 @@ def main(argv: list[str] | None = None) -> int:
     if len(hashes - {info["library"]["sha256"]}) or len(hashes) > 1:
         notes.append(f"WARNING: the library changed while the benchmark ran — the rows used {len(hashes)} different "
                      f"versions of `submap_slam` (sha256 prefixes {sorted(hashes)}; at start {info['library']['sha256']}).")
-    h = headline(rows, sizes, compare_n, args.timeout)
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-    total_wall = time.perf_counter() - t_start
+    settings = {"quick": args.quick, "sizes": sizes, "steps_rule": f"one pass (n_steps=None); n ≥ {LONG_WORLD}: {STEPS_PER_LANDMARK}·n",
+                "compare_landmarks": compare_n, "seed": args.seed, "ekf_budget": args.ekf_budget, "ekf_kill": ekf_kill,
+                "timeout": args.timeout, "world": WORLD, "methods": {m[0]: {"method": m[1], "config": m[2]} for m in METHODS},
+                "late_fraction": LATE_FRACTION, "targets": TARGETS}
+    render(rows, notes, info, settings, time.perf_counter() - t_start, args.out)
+    return 0
+
+
+def render(rows, notes, info, settings, total_wall: float, out: Path) -> None:
+    """Print the tables and ratios; write ``scaling.md``, ``scaling.json`` and ``scaling.png`` to ``out``."""
+    from submap_slam.tables import markdown_table
+
+    h = headline(rows, settings["sizes"], settings["compare_landmarks"], settings["timeout"])
     table = markdown_table(rows, COLUMNS)
     detail = markdown_table(rows, DETAIL_COLUMNS)
     print()
@@ -752,17 +808,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"- {note}")
     print(f"total wall time: {total_wall:.0f} s")
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    settings = {"quick": args.quick, "sizes": sizes, "steps_rule": f"one pass (n_steps=None); n ≥ {LONG_WORLD}: {STEPS_PER_LANDMARK}·n",
-                "compare_landmarks": compare_n, "seed": args.seed, "ekf_budget": args.ekf_budget, "ekf_kill": ekf_kill,
-                "timeout": args.timeout, "world": WORLD, "methods": {m[0]: {"method": m[1], "config": m[2]} for m in METHODS},
-                "late_fraction": LATE_FRACTION, "targets": TARGETS}
-    write_markdown(args.out / "scaling.md", table, detail, h, info, settings, notes, total_wall)
+    out.mkdir(parents=True, exist_ok=True)
+    write_markdown(out / "scaling.md", table, detail, h, info, settings, notes, total_wall)
     report_json = {"settings": settings, "machine": info, "headline": h, "notes": notes, "total_wall_s": total_wall, "rows": rows}
-    (args.out / "scaling.json").write_text(json.dumps(_json_safe(report_json), indent=2, allow_nan=False))
-    plot(args.out / "scaling.png", rows, settings)
-    print(f"wrote {args.out / 'scaling.md'}, {args.out / 'scaling.json'}, {args.out / 'scaling.png'}")
-    return 0
+    (out / "scaling.json").write_text(json.dumps(_json_safe(report_json), indent=2, allow_nan=False))
+    plot(out / "scaling.png", rows, settings)
+    print(f"wrote {out / 'scaling.md'}, {out / 'scaling.json'}, {out / 'scaling.png'}")
+
+
+def rerender(path: Path, out: Path) -> None:
+    """Outputs again from a ``scaling.json`` (no run): failure messages re-read from the stored stderr."""
+    report = json.loads(path.read_text())
+    rows, notes = report["rows"], report["notes"]
+    for row in rows:
+        if "stderr_tail" in row:
+            old = row.get("status", "")
+            _failure_status(row)
+            notes = [n.replace(old, row["status"]) for n in notes]
+            if row["n"] == max(report["settings"]["sizes"]):
+                notes = [n.replace("; larger sizes skipped except the target world.", ".") for n in notes]
+    render(rows, notes, report["machine"], report["settings"], report["total_wall_s"], out)
 
 
 if __name__ == "__main__":
