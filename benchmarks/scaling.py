@@ -41,8 +41,14 @@ method are skipped, except the largest (the target world), which always runs.
 
 Run from the repository root::
 
-    python benchmarks/scaling.py            # full run, 30-50 minutes on 2 cores
+    python benchmarks/scaling.py            # full run, 20-40 minutes on 2 cores
     python benchmarks/scaling.py --quick    # smoke run, 2 small sizes, under a minute (writes to --out too)
+    python benchmarks/scaling.py --render benchmarks/results/scaling.json   # outputs again, no run
+
+To measure a fixed version of the library while it is being edited, run against an exported
+snapshot: ``git archive HEAD submap_slam | tar -x -C /tmp/snap`` and
+``SUBMAP_SLAM_COMMIT=$(git rev-parse --short HEAD) PYTHONPATH=/tmp/snap python benchmarks/scaling.py``;
+every row records a hash of the library sources it imported, and the notes warn when they differ.
 
 Outputs (``--out``, default ``benchmarks/results``): ``scaling.md``, ``scaling.json``, ``scaling.png``.
 """
@@ -94,7 +100,7 @@ COLUMNS = [
     ("total_label", "total [s]", ""),
     ("peak_rss_mb", "peak RSS [MB]", ".0f"),
     ("ate_m", "ATE [m]", ".3f"),
-    ("status", "status", ""),
+    ("status_short", "status", ""),
 ]
 
 DETAIL_COLUMNS = [
@@ -197,7 +203,12 @@ class _Recorder:
 
         def timed(step):
             t0 = time.perf_counter()
-            labels = process(step)
+            try:
+                labels = process(step)
+            except BaseException:  # the progress file then names the step that failed
+                self.failed_at = len(self.wall) + 1
+                self.write()
+                raise
             t1 = time.perf_counter()
             self.wall.append(t1 - t0)
             if t1 - self._last_write > PROGRESS_EVERY_S:
@@ -252,7 +263,12 @@ class _Recorder:
             self.phase = "finalize"
             self.steps_phase_s = time.perf_counter() - self.t0
             self.write()
-            finalize()
+            try:
+                finalize()
+            except BaseException:
+                self.failed_at = "finalize"
+                self.write()
+                raise
             self.phase = "done"
 
         self.est.finalize = timed
@@ -272,6 +288,7 @@ class _Recorder:
                        step_cpu_median_ms=1e3 * float(np.median(cpu)) if len(cpu) else None,
                        steps_wall_sum_s=float(wall.sum()))
         out["steps_phase_s"] = getattr(self, "steps_phase_s", None)
+        out["failed_at"] = getattr(self, "failed_at", None)
         for name, series in (("closure", self.closures), ("update", self.updates)):
             during = np.array([t for _, t, phase in series if phase == "steps"])
             out[f"{name}s_during_steps"] = int(len(during))
@@ -427,8 +444,12 @@ def _error_line(text: str) -> str | None:
 def _failure_status(row: dict[str, Any]) -> None:
     """``status`` and ``error`` of a run whose subprocess failed, from its stderr and progress file."""
     row["error"] = _error_line(row.get("stderr_tail", ""))
-    where = (f"in {row['phase']}" + (f" at step {row['steps_done']}/{row['steps_total']}" if row.get("phase") == "steps" else "")
-             if row.get("phase") else "")
+    if row.get("phase") == "steps":
+        step = (f"at step {row['failed_at']}" if isinstance(row.get("failed_at"), int)
+                else f"after step {row['steps_done']} (its last progress report)")
+        where = f"in steps, {step} of {row['steps_total']}"
+    else:
+        where = f"in {row['phase']}" if row.get("phase") else ""
     after = f" after {row['child_wall_s']:.0f} s" if row.get("child_wall_s") else ""
     row["status"] = f"failed {where}{after}: {row['error']}"
 
@@ -439,8 +460,15 @@ def _label_world(row: dict[str, Any]) -> str:
     return str(row["n"])
 
 
+def _short_status(row: dict[str, Any]) -> None:
+    """``status_short`` for the main table: a failure without its error message (kept in the notes)."""
+    status = str(row.get("status", ""))
+    row["status_short"] = status.split(": ")[0] + " (see notes)" if status.startswith("failed") else status
+
+
 def _finish(row: dict[str, Any], timeout: float) -> dict[str, Any]:
     row["world_label"] = _label_world(row)
+    _short_status(row)
     if row.get("status") == "ok":
         row["total_label"] = f"{row['total_time_s']:.1f}"
     elif str(row.get("status", "")).startswith("killed"):
@@ -756,7 +784,7 @@ def main(argv: list[str] | None = None) -> int:
                              f"> budget {args.ekf_budget:.0f} s.")
             elif not is_ekf and row.get("status") != "ok":
                 stopped[label] = f"the n={n} run was {row['status']}"
-                notes.append(f"`{label}` at n={n}: {row['status']}"
+                notes.append(f"`{label}` at n={n}: {row['status'].rstrip('.')}"
                              + ("; larger sizes skipped except the target world." if n != max(sizes) else "."))
 
     # Ratio 2: the largest world cut where ~compare_n landmarks have been seen, all three methods.
@@ -823,10 +851,12 @@ def rerender(path: Path, out: Path) -> None:
     for row in rows:
         if "stderr_tail" in row:
             old = row.get("status", "")
+            row.setdefault("steps", row.get("steps_done"))
             _failure_status(row)
+            _short_status(row)
             notes = [n.replace(old, row["status"]) for n in notes]
             if row["n"] == max(report["settings"]["sizes"]):
-                notes = [n.replace("; larger sizes skipped except the target world.", ".") for n in notes]
+                notes = [n.replace("; larger sizes skipped except the target world.", ".").replace("..", ".") for n in notes]
     render(rows, notes, report["machine"], report["settings"], report["total_wall_s"], out)
 
 
