@@ -49,7 +49,7 @@ from .fusion.conversions import (
 )
 from .fusion.factors import submap_factor
 from .fusion.graph import IncrementalGraph
-from .fusion.smoothing import smooth_submap_path
+from .fusion.smoothing import SmoothedSubmap, refine_submap, smooth_submap
 from .geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points
 from .submap import ClosingPolicy, Submap
 
@@ -111,6 +111,12 @@ class SubmapConfig(BaseModel):
             so its cost grows with the map; solving every ``k`` closures divides that cost by
             about ``k``. In between, a new base is its predecessor composed with the
             submap's end pose, and matching uses those estimates.
+        refine_submaps: close each submap with a batch solve of its own odometry and detections
+            (:func:`~submap_slam.fusion.smoothing.refine_submap`, pose 0 fixed) started from the
+            EKF's estimate, and fuse that instead of the filtered state: the EKF linearises each
+            step once, at a filtered state, and under large heading noise its local map is
+            measurably off (I-SLSJF 8240, 4°/s turn noise: ATE 0.65 m filtered, 0.25 m refined;
+            batch 0.25 m). Costs one small Levenberg–Marquardt solve per submap.
         final_batch: a batch Levenberg–Marquardt solve of the whole graph in ``finalize``.
         covariances: compute global covariances (GTSAM marginals) in ``finalize``.
         smooth_paths: in ``finalize``, re-solve each submap's path given the information of all
@@ -126,6 +132,7 @@ class SubmapConfig(BaseModel):
     fusion: Literal["joint", "pose_graph"] = "joint"
     solver: Literal["isam2", "lm"] = "isam2"
     update_every: int = Field(1, ge=1)
+    refine_submaps: bool = True
     final_batch: bool = True
     covariances: bool = True
     smooth_paths: bool = True
@@ -178,7 +185,7 @@ class SubmapEstimator(Estimator):
         self._marginals: dict[str, Any] | None = None
         self._paths: list[tuple[list, list]] = []  # per submap: relative motions, detections
         self._own_factors: list[gtsam.NonlinearFactor] = []  # per submap: the factor it added
-        self._smoothed: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._smoothed: list[SmoothedSubmap] | None = None
         self._new_local()
 
     @property
@@ -198,7 +205,7 @@ class SubmapEstimator(Estimator):
     def process(self, step):
         before = self.local.ekf.x[:2].copy()
         labels = self.local.process(step)
-        if self.config.smooth_paths:
+        if self.config.smooth_paths or self.config.refine_submaps:
             self._record(step, labels)
         self._pose_count += 1
         self._steps += 1
@@ -228,6 +235,8 @@ class SubmapEstimator(Estimator):
         labels = ekf.labels.copy() if self.known else ekf.labels + self._label_offset
         poses, covs = local.trajectory()
         submap = Submap(len(self.submaps), self._first_pose, ekf.x.copy(), ekf.P.copy(), labels, poses, covs)
+        if self.config.refine_submaps:
+            submap = self._refined(submap)
         for key in ("matched", "new", "rejected", "pruned", "failed_updates"):
             self.counts[f"local_{key}"] += local.counts[key]
         self.invalid_observations += local.invalid_observations
@@ -239,6 +248,24 @@ class SubmapEstimator(Estimator):
         self._fuse(submap)
         self.timing["fusion"] += time.perf_counter() - t0
         self._new_local()
+
+    def _refined(self, submap: Submap) -> Submap:
+        """``submap`` with its state, covariance and path from the batch solve of its own data
+        (unchanged, with a warning recorded, when that problem is ill-posed)."""
+        known = set(submap.labels.tolist())
+        detections = []
+        for t, z, label in self._local_detections:
+            keep = np.array([lb in known for lb in label.tolist()], dtype=bool)  # provisional ones were dropped
+            if keep.any():
+                detections.append((t, z[keep], label[keep]))
+        self._local_detections = detections
+        try:
+            refined = refine_submap(self._local_steps, detections, self.setup.sensor, submap.poses, submap.labels, submap.landmarks)
+        except RuntimeError as e:
+            self.graph.warnings.append(f"submap {submap.index}: not refined, local problem ill-posed ({str(e).strip()[:80]})")
+            self.counts["unrefined_submaps"] += 1
+            return submap
+        return Submap(submap.index, submap.first_pose, refined.state, refined.cov, submap.labels, refined.poses, refined.pose_covs)
 
     # ----------------------------------------------------------------- fusion
     def _base(self, i: int) -> np.ndarray:
@@ -470,8 +497,8 @@ class SubmapEstimator(Estimator):
             self._smoothed = [self._smooth(s, joint) for s, joint in zip(self.submaps, self._marginals["joint"])]
         self.timing["finalize"] = time.perf_counter() - t0
 
-    def _smooth(self, submap: Submap, joint_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Re-solve the submap's path with the information of all other submaps as a prior.
+    def _smooth(self, submap: Submap, joint_cov: np.ndarray) -> SmoothedSubmap:
+        """Re-solve the submap's path and landmarks with the information of all other submaps as a prior.
 
         ``joint_cov``: the global joint marginal covariance of the submap factor's variables.
         """
@@ -493,12 +520,13 @@ class SubmapEstimator(Estimator):
                 if (keep := np.array([lb in gid for lb in label.tolist()], dtype=bool)).any()]
         start, _ = _compose_many(base, np.zeros((3, 3)), submap.poses, submap.pose_covs)
         try:
-            return smooth_submap_path(submap.first_pose, start, steps, seen, self.setup.sensor, landmarks,
-                                      keys, estimate, joint - own)
+            return smooth_submap(submap.first_pose, start, steps, seen, self.setup.sensor, landmarks,
+                                 keys, estimate, joint - own)
         except RuntimeError as e:  # an ill-posed local problem (IndeterminantLinearSystem)
             self.graph.warnings.append(f"submap {j}: path not smoothed, local problem ill-posed ({str(e).strip()[:80]})")
             self.counts["unsmoothed_submaps"] += 1
-            return _compose_many(base, self._base_cov_or_zero(j), submap.poses, submap.pose_covs)
+            poses, covs = _compose_many(base, self._base_cov_or_zero(j), submap.poses, submap.pose_covs)
+            return SmoothedSubmap(poses, covs, np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
 
     def _chain_base_covariances(self) -> dict[int, np.ndarray]:
         """World covariances of the bases composed from the start along the submap graph."""
@@ -549,7 +577,7 @@ class SubmapEstimator(Estimator):
             pieces.append((len(self.submaps), local_poses, local_covs))
         for i, local_poses, local_covs in pieces:
             if self._smoothed is not None and i < len(self._smoothed):
-                world, world_covs = self._smoothed[i][0][1:], self._smoothed[i][1][1:]
+                world, world_covs = self._smoothed[i].poses[1:], self._smoothed[i].pose_covs[1:]
             else:
                 world, world_covs = _compose_many(self._base(i), self._base_cov(i), local_poses[1:], local_covs[1:])
             poses.append(world)
@@ -557,6 +585,32 @@ class SubmapEstimator(Estimator):
         return np.concatenate(poses), np.concatenate(covs)
 
     def landmark_map(self) -> LandmarkMap:
+        """The global map. After :meth:`finalize` with ``smooth_paths`` it comes from the
+        smoothed solves of the submaps, like the path, so map and path are one solution:
+
+        - ``joint``: each landmark from the solve of the last submap that observed it (each
+          solve holds everything the graph knows, with its own detections relinearised). The
+          last rather than the most observing: on the two-lap toolbox world (6 seeds) the last
+          gives 0.97–1.02× the batch optimum's landmark RMSE, the most observing 1.05–1.14×.
+        - ``pose_graph``: the solves know only the submap's own detections of a landmark, so its
+          copies are fused by their information, as without smoothing.
+        """
+        fused = self._fused_map()
+        if self._smoothed is None:
+            return fused
+        row_of = {g: r for r, g in enumerate(fused.labels.tolist())}
+        if self.config.fusion == "pose_graph":
+            copies = ((self._canonical(g), p, c) for s in self._smoothed
+                      for g, p, c in zip(s.landmark_ids.tolist(), s.landmarks, s.landmark_covs))
+            return _information_fusion(copies, fused)
+        xy, cov = fused.xy.copy(), fused.cov.copy()
+        for smoothed in self._smoothed:  # in submap order: a later solve overwrites an earlier one
+            for g, p, c in zip(smoothed.landmark_ids.tolist(), smoothed.landmarks, smoothed.landmark_covs):
+                if (row := row_of.get(self._canonical(g))) is not None:
+                    xy[row], cov[row] = p, c
+        return LandmarkMap(fused.labels, xy, cov)
+
+    def _fused_map(self) -> LandmarkMap:
         if self.config.fusion == "joint":
             gids = sorted({self._canonical(g) for g in self._global_of.values()})
             xy = np.array([self.graph.estimate.atPoint2(landmark_key(g)) for g in gids]).reshape(-1, 2)
@@ -570,8 +624,7 @@ class SubmapEstimator(Estimator):
     def _fused_pose_graph_map(self) -> LandmarkMap:
         """Pose-graph mode: each submap's landmarks moved by its base; copies of one global
         landmark fused by their information (their correlation is ignored)."""
-        info: dict[int, np.ndarray] = {}
-        vec: dict[int, np.ndarray] = {}
+        copies = []
         for s in self.submaps:
             base, base_cov = self._base(s.index), self._base_cov_or_zero(s.index)
             c, sn = np.cos(base[2]), np.sin(base[2])
@@ -580,14 +633,8 @@ class SubmapEstimator(Estimator):
                 p = s.landmarks[row]
                 J_B, _ = compose_jacobians(base, np.array([*p, 0.0]))
                 cov = R @ s.landmark_covs[row] @ R.T + J_B[:2] @ base_cov @ J_B[:2].T
-                W = np.linalg.inv(cov)
-                g = self._canonical(self._global_of[label])
-                info[g] = info.get(g, 0) + W
-                vec[g] = vec.get(g, 0) + W @ transform_points(base, p)
-        gids = sorted(info)
-        covs = np.array([np.linalg.inv(info[g]) for g in gids]).reshape(-1, 2, 2)
-        xy = np.array([covs[k] @ vec[g] for k, g in enumerate(gids)]).reshape(-1, 2)
-        return LandmarkMap(np.array(gids, dtype=np.int64), xy, covs)
+                copies.append((self._canonical(self._global_of[label]), transform_points(base, p), cov))
+        return _information_fusion(copies)
 
     def final_labels(self, labels: np.ndarray) -> np.ndarray:
         if self.known:
@@ -618,6 +665,25 @@ class SubmapEstimator(Estimator):
         bases = np.array([self._base(i) for i in range(len(self.submaps) + 1)])
         edges = [(u, v, data["kind"]) for u, v, data in self.submap_graph.edges(data=True)]
         return bases, edges
+
+
+def _information_fusion(copies, fallback: LandmarkMap | None = None) -> LandmarkMap:
+    """Fuse copies ``(global id, xy (2,), cov (2, 2))`` of landmarks by their information
+    (their correlation ignored); landmarks of ``fallback`` without a copy are kept as they are."""
+    info: dict[int, np.ndarray] = {}
+    vec: dict[int, np.ndarray] = {}
+    for g, xy, cov in copies:
+        W = np.linalg.inv(cov)
+        info[g] = info.get(g, 0) + W
+        vec[g] = vec.get(g, 0) + W @ xy
+    if fallback is not None:
+        for g, xy, cov in zip(fallback.labels.tolist(), fallback.xy, fallback.cov):
+            if g not in info:
+                info[g], vec[g] = np.linalg.inv(cov), np.linalg.solve(cov, xy)
+    gids = sorted(info)
+    covs = np.array([np.linalg.inv(info[g]) for g in gids]).reshape(-1, 2, 2)
+    xy = np.array([covs[k] @ vec[g] for k, g in enumerate(gids)]).reshape(-1, 2)
+    return LandmarkMap(np.array(gids, dtype=np.int64), xy, covs)
 
 
 def _gated_assignment(points_a, covs_a, points_b, covs_b, gate: float) -> list[tuple[int, int]]:

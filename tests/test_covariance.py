@@ -58,14 +58,17 @@ def test_a_set_outside_every_clique_is_refused():
         factor_joint_covariances(graph, values, [[pose_key(5), pose_key(35)]])
 
 
-def test_dense_and_bayes_tree_pose_covariances_of_a_submap_problem_agree(monkeypatch):
+def test_dense_and_bayes_tree_marginals_of_a_submap_problem_agree(monkeypatch):
     from submap_slam.fusion import smoothing
 
     graph, values = _landmark_graph(4)
     poses = [pose_key(k) for k in range(40)]
-    dense = smoothing._pose_covariances(graph, values, poses)
+    landmarks = [key for key in values.keys() if key not in set(poses)][:3]
+    dense = smoothing._marginal_covariances(graph, values, poses, landmarks)
     monkeypatch.setattr(smoothing, "DENSE_LIMIT", 0)
-    tree = smoothing._pose_covariances(graph, values, poses)
+    tree = smoothing._marginal_covariances(graph, values, poses, landmarks)
     marginals = gtsam.Marginals(graph, values)
-    np.testing.assert_allclose(dense, tree, rtol=1e-7, atol=1e-12)
-    np.testing.assert_allclose(dense[17], marginals.marginalCovariance(pose_key(17)), rtol=1e-7, atol=1e-12)
+    for a, b in zip(dense, tree):
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(dense[0][17], marginals.marginalCovariance(pose_key(17)), rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(dense[1][2], marginals.marginalCovariance(landmarks[2]), rtol=1e-7, atol=1e-12)

@@ -125,6 +125,27 @@ def test_smoothed_path_and_covariances_agree_with_the_batch_marginals(two_loops)
     assert np.all((landmark_ratio > 0.85) & (landmark_ratio < 1.15))
 
 
+@pytest.mark.parametrize("fusion", ["joint", "pose_graph"])
+def test_a_single_submap_after_smoothing_is_the_batch_solution(fusion):
+    """With one submap, the smoothed solve is the full problem: path and map are the batch
+    optimum's, not the filter's (whose map does not fit the smoothed path)."""
+    dataset = simulate(ToolboxWorldConfig(), seed=2)
+    config = {"local": {"association": {"mode": "known"}}, "closing": {"max_landmarks": 10_000}, "fusion": fusion}
+    submap = run("submap", dataset, config)
+    batch = run("batch", dataset)
+    assert submap.diagnostics["submaps"] == 1
+    order = np.argsort(batch.landmarks.labels)
+    assert np.array_equal(submap.landmarks.labels, batch.landmarks.labels[order])
+    np.testing.assert_allclose(submap.landmarks.xy, batch.landmarks.xy[order], atol=1e-4)
+    np.testing.assert_allclose(submap.landmarks.cov, batch.landmarks.cov[order], rtol=1e-3, atol=1e-9)
+    np.testing.assert_allclose(submap.poses, batch.poses, atol=1e-4)
+    # the filter's own map (what the submap reported before) is measurably elsewhere
+    filtered = run("ekf", dataset, {"association": {"mode": "known"}})
+    by_label = dict(zip(batch.landmarks.labels.tolist(), batch.landmarks.xy))
+    gaps = [np.hypot(*(xy - by_label[g])) for g, xy in zip(filtered.landmarks.labels.tolist(), filtered.landmarks.xy)]
+    assert np.median(gaps) > 1e-2
+
+
 def test_without_global_marginals_it_warns_and_falls_back_to_chained_covariances(monkeypatch):
     from submap_slam.fusion.graph import IncrementalGraph
 
@@ -150,7 +171,7 @@ def test_an_ill_posed_local_smoothing_problem_falls_back_to_the_filtered_path(mo
         calls.append(1)
         raise RuntimeError("Indeterminate linear system detected")
 
-    monkeypatch.setattr(submapping, "smooth_submap_path", failing)
+    monkeypatch.setattr(submapping, "smooth_submap", failing)
     dataset = simulate(ToolboxWorldConfig(), seed=0)
     result = run("submap", dataset, KNOWN)
     assert result.diagnostics["unsmoothed_submaps"] == len(calls) > 0
