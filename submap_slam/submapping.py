@@ -114,9 +114,10 @@ class SubmapConfig(BaseModel):
         refine_submaps: close each submap with a batch solve of its own odometry and detections
             (:func:`~submap_slam.fusion.smoothing.refine_submap`, pose 0 fixed) started from the
             EKF's estimate, and fuse that instead of the filtered state: the EKF linearises each
-            step once, at a filtered state, and under large heading noise its local map is
-            measurably off (I-SLSJF 8240, 4°/s turn noise: ATE 0.65 m filtered, 0.25 m refined;
-            batch 0.25 m). Costs one small Levenberg–Marquardt solve per submap.
+            step once, at a filtered state. I-SLSJF 535 (one submap): landmark RMSE 0.33 m
+            filtered, 0.304 m refined (= batch); two-lap toolbox world, 6 seeds: ATE 0.98–1.015×
+            the batch optimum filtered, 0.995–1.003× refined. Costs one small
+            Levenberg–Marquardt solve per submap.
         final_batch: a batch Levenberg–Marquardt solve of the whole graph in ``finalize``.
         covariances: compute global covariances (GTSAM marginals) in ``finalize``.
         smooth_paths: in ``finalize``, re-solve each submap's path given the information of all
