@@ -45,6 +45,10 @@ Run from the repository root::
     python benchmarks/datasets.py --quick          # smoke run on truncated datasets, < 3 min
     python benchmarks/datasets.py --only vp dlr    # some datasets only (keys: see --help)
 
+The two Victoria Park runs of ``submap`` (iSAM file with ids, raw logs without) share no time
+base and no landmark ids; their maps are compared instead (a section of ``datasets.md``): paired
+one-to-one by CCDA under a loose prior on the frame offset, then the pairs' distances.
+
 Outputs (``--out``, default ``benchmarks/results``): ``datasets.md`` (a table per dataset),
 ``datasets.json`` (every number, the settings, the machine) and ``victoria_park.png``: the raw
 Victoria Park map of the submap method (``nn``) with its submap frames, loop-closure edges and
@@ -168,6 +172,10 @@ ENTRIES: tuple[Entry, ...] = (
 )
 QUICK_KEYS = ("vp_isam", "vp", "mrclam1", "islsjf535", "islsjf8240", "dlr")
 FIGURE_RUN = ("vp", "submap")  # (dataset key, method label) drawn in victoria_park.png
+MAP_COMPARISON = (("vp_isam", "submap"), ("vp", "submap"))  # Victoria Park with ids vs from raw detections
+VP_FRAME_PRIOR_SIGMA = (5.0, 5.0, math.radians(5.0))
+"""Both Victoria Park runs start at the origin, but track different points of the car (the raw
+loader the laser, 3.78 m ahead of the rear axle): a loose prior on one frame in the other."""
 
 
 # --------------------------------------------------------------------------- one run (child)
@@ -239,6 +247,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
                 and isinstance(v, (int, float, str))})
     if spec.get("save_poses"):
         np.save(spec["save_poses"], result.poses)
+    if spec.get("save_map"):
+        np.savez(spec["save_map"], xy=result.landmarks.xy, cov=result.landmarks.cov)
     if spec.get("batch_poses") and Path(spec["batch_poses"]).exists():
         optimum = np.load(spec["batch_poses"])
         if optimum.shape == result.poses.shape:
@@ -412,6 +422,14 @@ def write_markdown(path: Path, report: dict[str, Any]) -> None:
         lines += [f"## {entry['title']}", "", dataset_table(rows), ""]
         lines += [f"- {n}" for n in dataset_notes(entry, rows)]
         lines.append("")
+    if report.get("map_comparison"):
+        lines += ["## Victoria Park: raw detections against the iSAM file", "",
+                  "The two runs share no time base nor landmark ids, so their maps are compared: the `submap` map "
+                  "from the raw logs (`nn`) paired one-to-one with the `submap` map of the iSAM file (ids) by CCDA "
+                  f"with a loose prior on the frame offset (σ {VP_FRAME_PRIOR_SIGMA[0]:.0f} m, "
+                  f"{math.degrees(VP_FRAME_PRIOR_SIGMA[2]):.0f}°; `association.scoring.map_agreement`), then the "
+                  "distances of the pairs after the fitted offset.", "",
+                  f"- {_comparison_text(report['map_comparison'])}", ""]
     if report.get("figure"):
         lines += ["## Figure", "", f"![Victoria Park]({report['figure']}) — {report['figure_caption']}", ""]
     lines += [
@@ -426,6 +444,30 @@ def write_markdown(path: Path, report: dict[str, Any]) -> None:
         "",
     ]
     path.write_text("\n".join(lines))
+
+
+def compare_victoria_park_maps(isam_map: Path, raw_map: Path) -> dict[str, Any] | None:
+    """The agreement of the raw-log map with the iSAM-file map (``None`` when either run is missing)."""
+    import numpy as np
+
+    from submap_slam.association.scoring import map_agreement
+    from submap_slam.estimators import LandmarkMap
+
+    if not (isam_map.exists() and raw_map.exists()):
+        return None
+    maps = []
+    for path in (isam_map, raw_map):
+        data = np.load(path)
+        maps.append(LandmarkMap(np.arange(len(data["xy"])), data["xy"], data["cov"]))
+    agreement = map_agreement(*maps, np.zeros(3), np.diag(np.square(VP_FRAME_PRIOR_SIGMA)))
+    return None if agreement is None else agreement.as_dict()
+
+
+def _comparison_text(c: dict[str, Any]) -> str:
+    x, y, theta = c["transform"]
+    return (f"{c['matched']} of the iSAM map's {c['reference_landmarks']} landmarks paired with the raw map's "
+            f"{c['other_landmarks']}; distance median {c['median']:.2f} m, RMS {c['rms']:.2f} m, 90th percentile "
+            f"{c['p90']:.2f} m; raw frame at ({x:.2f} m, {y:.2f} m, {math.degrees(theta):.1f}°) in the iSAM frame")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -479,7 +521,8 @@ def main(argv: list[str] | None = None) -> int:
                 spec = {"spec": entry.spec, "options": options, "steps": steps, "method": m.method, "config": m.config,
                         "save_poses": batch_poses if m.method == "batch" else None,
                         "batch_poses": batch_poses if m.method != "batch" else None,
-                        "figure": str(figure) if (entry.key, m.label) == FIGURE_RUN else None}
+                        "figure": str(figure) if (entry.key, m.label) == FIGURE_RUN else None,
+                        "save_map": str(Path(tmp) / f"{entry.key}_{m.label}_map.npz") if (entry.key, m.label) in MAP_COMPARISON else None}
                 row = run_child(spec, args.timeout)
                 row.update(dataset=entry.key, label=m.label, method=m.method, association=m.association, config=m.config,
                            note=m.note)
@@ -499,11 +542,15 @@ def main(argv: list[str] | None = None) -> int:
                                       f"{row['loop_closures']} loop closures (dotted), landmarks with 95 % ellipses, "
                                       "and the GPS fixes in the map's frame.")
             rows += [done[m.label] for m in entry.methods]
+        comparison = compare_victoria_park_maps(*(Path(tmp) / f"{key}_{label}_map.npz" for key, label in MAP_COMPARISON))
+    if comparison is not None:
+        print(f"\nVictoria Park, raw vs iSAM maps: {_comparison_text(comparison)}")
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     total_wall = time.perf_counter() - t_start
     report = {"settings": {"quick": args.quick, "datasets": list(keys), "timeout": args.timeout, "data_dir": str(data_dir())},
               "machine": info, "datasets": described, "rows": rows, "total_wall_s": total_wall,
-              "figure": figure.name if figure_caption else None, "figure_caption": figure_caption}
+              "figure": figure.name if figure_caption else None, "figure_caption": figure_caption,
+              "map_comparison": comparison}
     for entry in described:
         print(f"\n## {entry['title']}\n")
         print(dataset_table([r for r in rows if r["dataset"] == entry["key"]]))

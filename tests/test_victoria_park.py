@@ -16,7 +16,8 @@ import pytest
 import scipy.io
 from pydantic import ValidationError
 
-from submap_slam.datasets import data_dir, dataset_config
+from submap_slam.association.scoring import map_agreement
+from submap_slam.datasets import data_dir, dataset_config, load_dataset
 from submap_slam.datasets.parsing import DataFileError
 from submap_slam.datasets.victoria_park import (
     GPS_FILE,
@@ -144,14 +145,22 @@ def test_end_to_end_ekf_beats_dead_reckoning_against_gps(log):
     assert 50 < len(ekf.landmarks) < 300
 
 
+@pytest.fixture(scope="module")
+def raw_submap(dataset):
+    """Submap SLAM on the whole raw log, no ids (~45 s)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return run("submap", dataset, {"local": {"association": {"mode": "nn"}}})
+
+
 @pytest.mark.slow
-def test_submap_slam_from_raw_detections_closes_the_loops(dataset):
+def test_submap_slam_from_raw_detections_closes_the_loops(dataset, raw_submap):
     """The whole raw log, no ids: CCDA closes loops between submaps far apart in time, and the
     trajectory ends closer to the GPS than the plain EKF with the same association."""
     gps = dataset.reference
+    submap = raw_submap
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        submap = run("submap", dataset, {"local": {"association": {"mode": "nn"}}})
         ekf = run("ekf", dataset, {"association": {"mode": "nn"}})
     loops = submap.diagnostics["loop_edges"]
     assert submap.diagnostics["loop_accepted"] >= 100
@@ -162,6 +171,20 @@ def test_submap_slam_from_raw_detections_closes_the_loops(dataset):
     assert submap_err.matched > 4000
     assert submap_err.rmse < 3.0 and submap_err.rmse <= ekf_err.rmse
     assert 150 < len(submap.landmarks) < 400
+
+
+@pytest.mark.slow
+def test_the_raw_map_stays_close_to_the_map_of_the_isam_file(folder, raw_submap):
+    """The iSAM file is the same drive with the trees already associated (landmark ids). The two
+    runs share no time base nor ids, so their maps are compared: paired one-to-one under a loose
+    prior on the frame offset (the raw loader tracks the laser, 3.78 m ahead of the axle)."""
+    isam = run("submap", load_dataset(f"isam:{folder / 'victoriaPark.txt'}"))
+    agreement = map_agreement(isam.landmarks, raw_submap.landmarks, np.zeros(3), np.diag([25.0, 25.0, math.radians(5.0) ** 2]))
+    print(agreement)
+    assert agreement is not None
+    assert agreement.matched >= 0.35 * len(isam.landmarks)
+    assert agreement.median < 1.5  # each map's landmark σ is ~1–1.6 m (median)
+    assert np.hypot(*agreement.transform[:2]) < 6.0 and abs(agreement.transform[2]) < math.radians(5.0)
 
 
 # --------------------------------------------------------------------------- conventions by hand

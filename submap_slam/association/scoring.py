@@ -5,6 +5,8 @@ Two levels, each a small function of what a run leaves behind:
 - :func:`association_scores` — local association, from a :class:`~submap_slam.runner.Result`:
   which detection went to which landmark of the final map, against the true id of every
   detection (``Result.observation_labels`` and ``Result.observation_ids``).
+- :func:`map_agreement` — two maps of one place without common ids (two runs on different
+  logs of one scene): matched one-to-one by the project's matcher, and their distances.
 - :func:`loop_closure_scores` — loop closures between submaps (method ``submap``): whether each
   closure puts the landmarks of one submap onto the same true landmarks of the other, with its
   relative-pose error against the true bases beside. The :class:`~submap_slam.runner.Result`
@@ -47,12 +49,15 @@ from scipy.spatial import cKDTree
 
 from ..geometry import between, compose, inverse, inverse_transform_points, transform_points, wrap_angle
 from ..stream import UNKNOWN_ID
+from .ccda import match_maps
 
 __all__ = [
     "AssociationScores",
     "LoopClosures",
     "LoopClosureScores",
+    "MapAgreement",
     "association_scores",
+    "map_agreement",
     "loop_closure_scores",
     "loop_closures_from_estimator",
 ]
@@ -180,6 +185,60 @@ def _merged_count(labels: np.ndarray, ids: np.ndarray, min_detections: int) -> i
     strong = pairs[counts >= min_detections, 0]
     _, per_label = np.unique(strong, return_counts=True)
     return int(np.count_nonzero(per_label >= 2))
+
+
+# --------------------------------------------------------------------------- two maps
+
+
+@dataclass(frozen=True)
+class MapAgreement:
+    """How closely two maps of one place agree (see :func:`map_agreement`).
+
+    Attributes:
+        matched: landmarks paired one-to-one.
+        reference_landmarks, other_landmarks: the sizes of the two maps.
+        transform: ``(3,)`` ``[m, m, rad]``, the other map's frame in the reference's, fitted to
+            the pairs.
+        median, rms, p90: distances [m] between paired landmarks after ``transform``.
+    """
+
+    matched: int
+    reference_landmarks: int
+    other_landmarks: int
+    transform: np.ndarray
+    median: float
+    rms: float
+    p90: float
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["transform"] = self.transform.tolist()
+        return d
+
+
+def map_agreement(reference: Any, other: Any, prior: np.ndarray, prior_cov: np.ndarray, config: Any = None) -> MapAgreement | None:
+    """Pair the landmarks of two maps of one place with no ids in common, and measure their
+    distances: CCDA with a pose prior (:func:`~submap_slam.association.ccda.match_maps`, each
+    landmark in at most one pair, every pair within its gate and jointly compatible).
+
+    Args:
+        reference, other: the maps (``LandmarkMap``: ``xy (M, 2)``, ``cov (M, 2, 2)``, each in
+            its own world frame).
+        prior: ``(3,)`` rough pose of ``other``'s world frame in ``reference``'s (two runs
+            that start at one place: the offset between the points they track).
+        prior_cov: ``(3, 3)`` its covariance.
+        config: ``CCDAConfig`` (defaults when ``None``).
+
+    Returns:
+        The agreement, or ``None`` when the matcher finds no consistent set of pairs.
+    """
+    match, _ = match_maps(reference.xy, reference.cov, other.xy, other.cov, config, prior=prior, prior_cov=prior_cov)
+    if match is None:
+        return None
+    a, b = match.pairs.T
+    distance = np.hypot(*(reference.xy[a] - transform_points(match.transform, other.xy[b])).T)
+    return MapAgreement(len(a), len(reference.xy), len(other.xy), np.asarray(match.transform, dtype=float),
+                        float(np.median(distance)), float(np.sqrt(np.mean(distance**2))), float(np.percentile(distance, 90)))
 
 
 # --------------------------------------------------------------------------- loop closures
