@@ -51,6 +51,7 @@ from .fusion.factors import submap_factor
 from .fusion.graph import IncrementalGraph
 from .fusion.smoothing import SmoothedSubmap, refine_submap, smooth_submap
 from .geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points
+from .relocalisation import LostDetector, RelocalisationConfig, break_covariance
 from .submap import ClosingPolicy, Submap
 
 __all__ = ["LoopClosureConfig", "SubmapConfig", "SubmapEstimator"]
@@ -124,6 +125,8 @@ class SubmapConfig(BaseModel):
             other submaps (:mod:`~submap_slam.fusion.smoothing`); otherwise the path is the
             filtered local path composed with the optimised base. Needs ``covariances``.
         loop_closure: association between submaps.
+        relocalisation: noticing a kidnap and putting the map back together
+            (:mod:`~submap_slam.relocalisation`; unknown association only).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -138,6 +141,7 @@ class SubmapConfig(BaseModel):
     covariances: bool = True
     smooth_paths: bool = True
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
+    relocalisation: RelocalisationConfig = Field(default_factory=RelocalisationConfig)
 
 
 def _compose_many(base: np.ndarray, base_cov: np.ndarray, poses: np.ndarray, covs: np.ndarray):
@@ -187,6 +191,11 @@ class SubmapEstimator(Estimator):
         self._paths: list[tuple[list, list]] = []  # per submap: relative motions, detections
         self._own_factors: list[gtsam.NonlinearFactor] = []  # per submap: the factor it added
         self._smoothed: list[SmoothedSubmap] | None = None
+        watch = self.config.relocalisation.enabled and not self.known
+        self._lost = LostDetector(self.config.relocalisation, setup.sensor) if watch else None
+        self._breaking = False  # the submap being closed ends at a kidnap
+        self._broken: set[int] = set()  # submaps whose end pose is unknown relative to the next base
+        self._open_breaks: list[tuple[int, int]] = []  # (first base, first global id) of unanchored pieces
         self._new_local()
 
     @property
@@ -205,17 +214,41 @@ class SubmapEstimator(Estimator):
 
     def process(self, step):
         before = self.local.ekf.x[:2].copy()
+        if self._lost is not None:
+            self._lost.before(self.local)
         labels = self.local.process(step)
         if self.config.smooth_paths or self.config.refine_submaps:
             self._record(step, labels)
         self._pose_count += 1
         self._steps += 1
         self._distance += float(np.hypot(*(self.local.ekf.x[:2] - before)))
+        lost = self._lost is not None and self._lost.after(self.local, labels, len(step.observations), self._steps - 1)
         if not self.known:
             labels = np.where(labels >= 0, labels + self._label_offset, -1)
-        if self.config.closing.should_close(self.local.ekf.num_landmarks, self._steps, self._distance):
+        if lost:
+            self._break_at_kidnap()
+        elif (self.config.closing.should_close(self.local.ekf.num_landmarks, self._steps, self._distance)
+              and not (self._lost is not None and self._lost.suspicious)):  # at most lost_scans scans late
             self._close_submap()
         return labels
+
+    def _break_at_kidnap(self) -> None:
+        """The robot is lost: drop what the local map learnt since the streak of unmatched scans
+        began (landmarks, and the detections kept for the refinement and smoothing), make the
+        motion of that scan's step unknown, and close the submap there."""
+        lost = self._lost
+        ekf = self.local.ekf
+        ekf.remove(np.flatnonzero(~np.isin(ekf.labels, lost.streak_labels)))
+        if lost.streak_step < len(self._local_steps):
+            delta, _ = self._local_steps[lost.streak_step]
+            self._local_steps[lost.streak_step] = (delta, break_covariance())
+        # detections from the new place matched an old landmark only by chance: forget them
+        self._local_detections = [d for d in self._local_detections if d[0] <= lost.streak_step]
+        self.counts["kidnaps_detected"] += 1
+        lost.reset()
+        self._breaking = True
+        self._close_submap()
+        self._breaking = False
 
     def _record(self, step, labels: np.ndarray) -> None:
         """Keep what :meth:`_smooth` needs: the step as a relative pose, and the used detections
@@ -238,6 +271,13 @@ class SubmapEstimator(Estimator):
         submap = Submap(len(self.submaps), self._first_pose, ekf.x.copy(), ekf.P.copy(), labels, poses, covs)
         if self.config.refine_submaps:
             submap = self._refined(submap)
+        if self._breaking:  # nothing is known about where the robot went
+            cov = submap.cov.copy()
+            cov[:3, :] = 0.0
+            cov[:, :3] = 0.0
+            cov[:3, :3] = break_covariance()
+            submap = Submap(submap.index, submap.first_pose, submap.state, cov, submap.labels, submap.poses, submap.pose_covs)
+            self._broken.add(submap.index)
         for key in ("matched", "new", "rejected", "pruned", "failed_updates"):
             self.counts[f"local_{key}"] += local.counts[key]
         self.invalid_observations += local.invalid_observations
@@ -274,7 +314,6 @@ class SubmapEstimator(Estimator):
 
     def _fuse(self, submap: Submap) -> None:
         j = submap.index
-        base = self._base(j)
         lm = submap.landmarks
         centre = lm.mean(axis=0) if len(lm) else np.zeros(2)
         radius = float(np.max(np.hypot(*(lm - centre).T))) if len(lm) else 0.0
@@ -282,6 +321,9 @@ class SubmapEstimator(Estimator):
         t0 = time.perf_counter()
         gids = self._global_ids(submap)
         self.timing["matching"] += time.perf_counter() - t0
+        base = self._base(j)  # after matching: a relocalisation may have moved it
+        if j in self._broken:
+            self._open_breaks.append((j + 1, self._next_global))
         self.graph.insert(base_key(j + 1), to_pose2(compose(base, submap.end_pose)))
         self.submap_graph.add_edge(j, j + 1, rel=submap.end_pose, cov=submap.end_cov, kind="sequential")
         self.chain.append(submap.end_pose, submap.end_cov)
@@ -308,7 +350,7 @@ class SubmapEstimator(Estimator):
                 self._known_loop_closures(submap)
             return submap.labels.copy()
         gids = np.full(len(submap.labels), -1, dtype=np.int64)
-        if submap.index > 0:
+        if submap.index > 0 and submap.index - 1 not in self._broken:
             self._match_consecutive(self.submaps[submap.index - 1], submap, gids)
         if self.config.loop_closure.enabled:
             self._match_loops(submap, gids)
@@ -400,7 +442,8 @@ class SubmapEstimator(Estimator):
             self.counts["loop_candidates"] += 1
             old = self.submaps[i]
             prior = compose(inverse(self._base(i)), base_j)
-            match, info = self._match(old, submap, prior, prior_cov)
+            blind = np.sqrt(np.linalg.eigvalsh(prior_cov[:2, :2])[-1]) > self.config.relocalisation.no_prior_sigma
+            match, info = self._match(old, submap, None if blind else prior, prior_cov)
             if match is None:
                 self.counts["loop_rejected"] += 1
                 self.counts[f"loop_rejected: {info.get('reason', 'unknown')}"] += 1
@@ -411,6 +454,9 @@ class SubmapEstimator(Estimator):
                 self.counts["loop_rejected: inconsistent with other closures (PCM)"] += 1
                 continue
             self.counts["loop_accepted"] += 1
+            if blind:
+                self._relocalise(i, j, match.transform)
+                base_j = self._base(j)
             self.clique_sizes.append(match.clique_size)
             self.submap_graph.add_edge(i, j, rel=match.transform, cov=match.covariance, kind="loop")
             if self.config.fusion == "pose_graph":
@@ -423,10 +469,32 @@ class SubmapEstimator(Estimator):
                 elif gids[b] >= 0 and self._canonical(gids[b]) != g:
                     self._merge(self._canonical(gids[b]), g)
 
-    def _match(self, old: Submap, new: Submap, prior: np.ndarray, prior_cov: np.ndarray):
-        """The configured matcher on two submaps' landmarks; ``prior``: ``new``'s base in ``old``'s frame."""
+    def _relocalise(self, i: int, j: int, transform: np.ndarray) -> None:
+        """A closure found without a prior ties submap ``j`` to submap ``i`` across a kidnap:
+        move the unanchored piece of map that holds ``j`` (its bases, and its landmarks in
+        ``joint`` mode) rigidly so that ``B_j = B_i ⊕ transform``."""
+        pieces = [(b, g) for b, g in self._open_breaks if i < b <= j]
+        if not pieces:
+            return
+        first_base, first_gid = max(pieces)
+        self._open_breaks.remove((first_base, first_gid))
+        correction = compose(compose(self._base(i), transform), inverse(self._base(j)))
+        moved: dict[int, Any] = {base_key(b): to_pose2(compose(correction, self._base(b))) for b in range(first_base, j + 1)}
+        if self.config.fusion == "joint":
+            for g in range(first_gid, self._next_global):
+                if self.graph.exists(landmark_key(g)):
+                    xy = self.graph.estimate.atPoint2(landmark_key(g))
+                    moved[landmark_key(g)] = transform_points(correction, np.asarray(xy)[None])[0]
+        self.graph.reset_estimate(moved)
+        self.counts["relocalisations"] += 1
+
+    def _match(self, old: Submap, new: Submap, prior: np.ndarray | None, prior_cov: np.ndarray):
+        """The configured matcher on two submaps' landmarks; ``prior``: ``new``'s base in ``old``'s
+        frame (``None``: unknown, CCDA without a prior whatever the matcher)."""
         lc = self.config.loop_closure
         args = (old.landmarks, old.landmark_covs, new.landmarks, new.landmark_covs)
+        if prior is None:
+            return match_maps(*args, lc.ccda)
         if lc.matcher == "jcbb":
             return jcbb_match_maps(*args, lc.jcbb, prior=prior, prior_cov=prior_cov)
         return match_maps(*args, lc.ccda, prior=prior, prior_cov=prior_cov)

@@ -327,8 +327,9 @@ def build_dataset(log: VictoriaParkLog, config: "VictoriaParkConfig") -> Dataset
         obs = Observations(ranges[lo:hi], bearings[lo:hi], ids[lo:hi], diameters[lo:hi]) if hi > lo else empty
         steps.append(Step(end, length, controls[k], obs, split_cov.get(k)))
 
-    sensor = RangeBearingSensor(
-        sigma_range=config.sigma_range, sigma_bearing=config.sigma_bearing, max_range=config.max_range
+    sensor = RangeBearingSensor(  # the laser scans the half plane ahead
+        sigma_range=config.sigma_range, sigma_bearing=config.sigma_bearing, max_range=config.max_range,
+        field_of_view=math.pi,
     )
     return Dataset(
         name=config.name or "victoria_park",

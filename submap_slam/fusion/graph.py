@@ -34,6 +34,7 @@ class IncrementalGraph:
         self._new_values = gtsam.Values()
         self.warnings: list[str] = []
         self._relinearize = (relinearize_threshold, relinearize_skip)
+        self._rebuild = False  # feed iSAM2 the whole graph at the next update (see reset_estimate)
         if solver == "isam2":
             self.isam = self._new_isam2("CHOLESKY")
 
@@ -43,6 +44,12 @@ class IncrementalGraph:
         params.setRelinearizeThreshold(self._relinearize[0])
         params.relinearizeSkip = self._relinearize[1]
         return gtsam.ISAM2(params)
+
+    def _rebuild_with_qr(self, error: RuntimeError) -> None:
+        reason = str(error).strip().splitlines()[0]
+        self.warnings.append(f"iSAM2 (Cholesky) failed: {reason}; rebuilt with QR from the current estimate")
+        self.isam = self._new_isam2("QR")
+        self.isam.update(self.graph, self.estimate)
 
     def add(self, factor: gtsam.NonlinearFactor) -> None:
         self.graph.add(factor)
@@ -60,17 +67,31 @@ class IncrementalGraph:
         """Solve with the queued factors and values."""
         if self.solver == "isam2":
             try:
-                self.isam.update(self._new_graph, self._new_values)
+                if self._rebuild:
+                    self.isam = self._new_isam2("CHOLESKY")
+                    self.isam.update(self.graph, self.estimate)
+                else:
+                    self.isam.update(self._new_graph, self._new_values)
             except RuntimeError as e:  # IndeterminantLinearSystem: Cholesky on a near-singular system
-                reason = str(e).strip().splitlines()[0]
-                self.warnings.append(f"iSAM2 (Cholesky) failed: {reason}; rebuilt with QR from the current estimate")
-                self.isam = self._new_isam2("QR")
-                self.isam.update(self.graph, self.estimate)
+                self._rebuild_with_qr(e)
+            self._rebuild = False
             self.estimate = self.isam.calculateEstimate()
         else:
             self.estimate = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate).optimize()
         self._new_graph = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
+
+    def reset_estimate(self, values: dict) -> None:
+        """Move existing variables to new guesses ``{key: Pose2 or (2,) point}``. The next
+        :meth:`update` solves from there: it is queued, not solved now, because what justifies
+        the move (a loop closure) is usually not in the graph yet, and a solve without it would
+        move the variables straight back. iSAM2, which cannot take a new linearisation point,
+        is rebuilt at that update."""
+        for key, value in values.items():
+            self.estimate.update(key, value)
+            if self._new_values.exists(key):
+                self._new_values.update(key, value)
+        self._rebuild = self.solver == "isam2"
 
     def optimize_batch(self, max_iterations: int = 100) -> dict[str, float]:
         """Levenberg–Marquardt over the whole graph from the current estimate."""
