@@ -5,7 +5,10 @@ Every association mode registered in ``submap_slam.association.ASSOCIATORS`` whe
 runs is measured with the plain EKF (``runner.run("ekf", dataset, {"association": {"mode": m}})``;
 ``known`` is the reference: perfect association), and submap SLAM in ``nn`` mode (local nearest
 neighbour; between submaps CCDA gated by the submap graph's pose prior, then the pairwise
-consistency check of the loop closures) with ``SUBMAP`` below. Worlds (``load_dataset``):
+consistency check of the loop closures; after a kidnap, CCDA without a prior) with ``SUBMAP``
+below, and again with ``SUBMAP_STRICT`` (new landmarks confirmed after three sightings, not two:
+the default two suits Victoria Park's sparse tree detections, three removes most clutter).
+Worlds (``load_dataset``):
 
 - a **density × clutter grid**: ``sim:dense`` (a 60 m × 20 m loop road driven twice, landmarks
   in 2 m strips either side of its long sides, sensor σ 0.2 m / 2°, 8 m range) with
@@ -66,6 +69,9 @@ SUBMAP: dict[str, Any] = {
     # submap every step or two; 10 m keeps submaps of a few scans' worth of road everywhere.
     "closing": {"max_landmarks": 60, "max_distance": 10.0},
 }
+# the same with a stricter confirmation of new landmarks (three sightings within the window, not
+# two): two chance clutter hits in one gate no longer make a landmark
+SUBMAP_STRICT: dict[str, Any] = {**SUBMAP, "local": {"association": {"mode": "nn", "confirm_after": 3}}}
 
 COLUMNS = [
     ("world", "world", ""),
@@ -89,6 +95,7 @@ def methods() -> list[tuple[str, str, dict[str, Any]]]:
 
     out = [(f"ekf/{mode}", "ekf", {"association": {"mode": mode}}) for mode in ASSOCIATORS]
     out.append(("submap/nn", "submap", SUBMAP))
+    out.append(("submap/nn, confirm 3", "submap", SUBMAP_STRICT))
     return out
 
 
@@ -117,7 +124,7 @@ def run_one(spec: str, options: dict[str, Any], seed: int, label: str, name: str
     """One method on one world and seed: every metric of the table, or the reason there are none."""
     import numpy as np
 
-    from submap_slam.association.scoring import association_scores, loop_closure_scores, loop_closures_from_estimator
+    from submap_slam.association.scoring import association_scores, loop_closure_scores, loop_closures_from_result
     from submap_slam.datasets import load_dataset
     from submap_slam.estimators import EstimatorSetup, make_estimator
     from submap_slam.runner import evaluate, run
@@ -149,8 +156,8 @@ def run_one(spec: str, options: dict[str, Any], seed: int, label: str, name: str
     row.update(status="ok", ate=quality["ate"], step_mean_ms=1e3 * float(np.mean(result.step_times)),
                step_median_ms=1e3 * quality["step_median"], total_s=quality["total_time"])
     if name == "submap":
-        accepted = loop_closure_scores(loop_closures_from_estimator(estimator), result, dataset)
-        proposed = loop_closure_scores(loop_closures_from_estimator(estimator, proposed=True), result, dataset)
+        accepted = loop_closure_scores(loop_closures_from_result(result), result, dataset)
+        proposed = loop_closure_scores(loop_closures_from_result(result, proposed=True), result, dataset)
         row.update(closures=accepted.closures, false_closures=accepted.false, proposed=proposed.closures,
                    false_proposed=proposed.false, submaps=result.diagnostics["submaps"],
                    closure_translation_error_median=float(np.median(accepted.translation_errors))
@@ -301,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     wall = time.perf_counter() - t_start
     settings = {"quick": args.quick, "densities": densities, "clutter": clutter, "seeds": seeds,
-                "methods": method_labels, "world": WORLD, "submap": SUBMAP, "budget_s": args.budget,
+                "methods": method_labels, "world": WORLD, "submap": SUBMAP, "submap_strict": SUBMAP_STRICT, "budget_s": args.budget,
                 "kidnap_fraction": KIDNAP_FRACTION}
     args.out.mkdir(parents=True, exist_ok=True)
     text = write_markdown(args.out / "association.md", table, settings, info, wall)

@@ -265,6 +265,15 @@ class EKFSlamEstimator(Estimator):
             return np.arange(len(labels))
         return np.flatnonzero(self._sightings[labels] >= self.config.association.confirm_after)
 
+    def sightings(self, labels: np.ndarray) -> np.ndarray:
+        """``(k,)`` how many scans saw each landmark of ``labels`` (tracked only while provisional
+        landmarks are, i.e. not in known-association mode: zeros there)."""
+        labels = np.asarray(labels, dtype=np.int64)
+        inside = labels < len(self._sightings)
+        out = np.zeros(len(labels), dtype=np.int64)
+        out[inside] = self._sightings[labels[inside]]
+        return out
+
     def drop_provisional(self) -> None:
         """Remove every unconfirmed landmark from the state (exact marginalisation)."""
         confirmed = np.zeros(self.ekf.num_landmarks, dtype=bool)

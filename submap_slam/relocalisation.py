@@ -42,6 +42,9 @@ class RelocalisationConfig(BaseModel):
             them; a kidnapped one at most a few, by chance (the corridor world: 1 of 14
             detections, 8 landmarks expected).
         min_expected: landmarks the local map must predict in view for a scan to count.
+        min_sightings: only landmarks seen in this many scans are expected: a landmark made of
+            two chance clutter hits is confirmed but never seen again (with 3 clutter
+            detections a scan, such landmarks alone made 1–3 false kidnaps a run).
         view_margin: a landmark is expected when it is inside the sensor's field of view and
             closer than this fraction of its maximum range (pose uncertainty at the edge).
         no_prior_sigma: m; a loop-closure candidate whose relative pose (composed along the
@@ -55,6 +58,7 @@ class RelocalisationConfig(BaseModel):
     lost_scans: int = Field(3, ge=1)
     max_matched_fraction: float = Field(0.2, gt=0.0, le=1.0)
     min_expected: int = Field(3, ge=1)
+    min_sightings: int = Field(5, ge=1)
     view_margin: float = Field(0.8, gt=0.0, le=1.0)
     no_prior_sigma: float = Field(100.0, gt=0.0)
 
@@ -73,6 +77,7 @@ class LostDetector:
         self.streak_labels: np.ndarray = np.zeros(0, dtype=np.int64)  # local labels when the streak began
         self.streak_step = -1  # the local step of the streak's first scan
         self._confirmed: np.ndarray = np.zeros(0, dtype=np.int64)
+        self._reliable: np.ndarray = np.zeros(0, dtype=np.int64)
 
     def reset(self) -> None:
         self.streak = 0
@@ -83,10 +88,12 @@ class LostDetector:
         return self.streak > 0
 
     def before(self, local) -> None:
-        """Remember the local map's confirmed landmark labels before the step; during a streak,
-        those of its start (landmarks born since then come from the new place, and match)."""
+        """Remember the local map's confirmed landmarks before the step (a match to any counts)
+        and the well-seen ones among them (only those are expected); during a streak, those of
+        its start (landmarks born since then come from the new place, and match)."""
         if self.streak == 0:
             self._confirmed = local.ekf.labels[local.confirmed_slots()]
+            self._reliable = self._confirmed[local.sightings(self._confirmed) >= self.config.min_sightings]
 
     def after(self, local, labels: np.ndarray, detections: int, step_index: int) -> bool:
         """Score one processed step; ``True`` when the robot is now declared lost.
@@ -112,7 +119,7 @@ class LostDetector:
 
     def _expected(self, local) -> int:
         ekf = local.ekf
-        slots = [slot for label in self._confirmed.tolist() if (slot := ekf.slot_of(label)) is not None]
+        slots = [slot for label in self._reliable.tolist() if (slot := ekf.slot_of(label)) is not None]
         if not slots:
             return 0
         landmarks = ekf.landmarks()[slots]

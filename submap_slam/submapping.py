@@ -301,12 +301,15 @@ class SubmapEstimator(Estimator):
                 detections.append((t, z[keep], label[keep]))
         self._local_detections = detections
         try:
-            refined = refine_submap(self._local_steps, detections, self.setup.sensor, submap.poses, submap.labels, submap.landmarks)
+            # with smoothing, the path's covariances are recomputed in finalize: keep the filter's until then
+            refined = refine_submap(self._local_steps, detections, self.setup.sensor, submap.poses, submap.labels,
+                                    submap.landmarks, pose_covariances=not self.config.smooth_paths)
         except RuntimeError as e:
             self.graph.warnings.append(f"submap {submap.index}: not refined, local problem ill-posed ({str(e).strip()[:80]})")
             self.counts["unrefined_submaps"] += 1
             return submap
-        return Submap(submap.index, submap.first_pose, refined.state, refined.cov, submap.labels, refined.poses, refined.pose_covs)
+        pose_covs = submap.pose_covs if refined.pose_covs is None else refined.pose_covs
+        return Submap(submap.index, submap.first_pose, refined.state, refined.cov, submap.labels, refined.poses, pose_covs)
 
     # ----------------------------------------------------------------- fusion
     def _base(self, i: int) -> np.ndarray:
@@ -725,7 +728,13 @@ class SubmapEstimator(Estimator):
         d["loop_edges"] = np.array([(u, v) for u, v, _ in loops], dtype=np.int64).reshape(-1, 2)
         d["loop_transforms"] = np.array([rel for _, _, rel in loops], dtype=float).reshape(-1, 3)
         d["submap_first_poses"] = np.array([s.first_pose for s in self.submaps], dtype=np.int64)
-        d["loop_proposals"] = len(self.consistency.hypotheses)
+        if self.config.loop_closure.pcm:  # every closure the matcher proposed, before the consistency check
+            proposals = [(h.i, h.j, np.asarray(h.transform, dtype=float)) for h in self.consistency.hypotheses]
+        else:
+            proposals = loops
+        d["loop_proposals"] = len(proposals)
+        d["loop_proposal_edges"] = np.array([(u, v) for u, v, _ in proposals], dtype=np.int64).reshape(-1, 2)
+        d["loop_proposal_transforms"] = np.array([rel for _, _, rel in proposals], dtype=float).reshape(-1, 3)
         return d
 
     def submap_frames(self) -> tuple[np.ndarray, list[tuple[int, int, str]]]:

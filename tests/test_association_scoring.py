@@ -14,7 +14,7 @@ from submap_slam.association.scoring import (
     LoopClosures,
     association_scores,
     loop_closure_scores,
-    loop_closures_from_estimator,
+    loop_closures_from_result,
 )
 from submap_slam.datasets import load_dataset
 from submap_slam.estimators import EstimatorSetup, make_estimator
@@ -183,20 +183,30 @@ def test_known_association_is_perfect(toolbox_with_clutter) -> None:
     assert s.clutter_assigned == s.duplicate_landmarks == s.merged_landmarks == s.spurious_landmarks == 0
 
 
-def test_submap_loop_closures_read_from_the_estimator() -> None:
+def test_submap_loop_closures_read_from_the_result() -> None:
     dataset = load_dataset("sim:corridor", 0, {"dt": 0.2, "observe_every": 2})
     config = {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 60, "max_distance": 10.0}}
     estimator = make_estimator("submap", EstimatorSetup.from_dataset(dataset), config)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         result = run(estimator, dataset)
-    accepted = loop_closures_from_estimator(estimator)
-    proposed = loop_closures_from_estimator(estimator, proposed=True)
-    assert sorted(map(tuple, accepted.edges.tolist())) == sorted(map(tuple, result.diagnostics["loop_edges"].tolist()))
+    accepted = loop_closures_from_result(result)
+    proposed = loop_closures_from_result(result, proposed=True)
+    # the same closures as the estimator's own records: its submap graph and its PCM hypotheses
+    graph_loops = {tuple(sorted((u, v))) for u, v, data in estimator.submap_graph.edges(data=True) if data["kind"] == "loop"}
+    assert set(map(tuple, accepted.edges.tolist())) == graph_loops
+    assert [tuple(e) for e in proposed.edges.tolist()] == [(h.i, h.j) for h in estimator.consistency.hypotheses]
+    assert np.all(accepted.edges[:, 0] < accepted.edges[:, 1])
     assert len(accepted.edges) >= 10 and len(proposed.edges) >= len(accepted.edges)
-    assert len(accepted.base_pose_index) == result.diagnostics["submaps"] and accepted.base_pose_index[0] == 0
+    assert np.array_equal(accepted.base_pose_index, [s.first_pose for s in estimator.submaps])
     s = loop_closure_scores(accepted, result, dataset)
     assert s.precision == 1.0 and np.median(s.translation_errors) < 0.2
     # The same closures moved by 5 m along base i's x axis pair the landmarks with others.
     shifted = LoopClosures(accepted.edges, accepted.transforms + [5.0, 0.0, 0.0], accepted.base_pose_index)
     assert loop_closure_scores(shifted, result, dataset).precision < 0.2
+
+
+def test_loop_closures_of_a_method_without_submaps_are_an_error() -> None:
+    result = run("ekf", load_dataset("sim:corridor", 0, {"dt": 0.2, "observe_every": 2}), {"association": {"mode": "nn"}})
+    with pytest.raises(ValueError, match="only in a 'submap' run"):
+        loop_closures_from_result(result)

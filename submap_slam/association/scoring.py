@@ -9,9 +9,8 @@ Two levels, each a small function of what a run leaves behind:
   logs of one scene): matched one-to-one by the project's matcher, and their distances.
 - :func:`loop_closure_scores` — loop closures between submaps (method ``submap``): whether each
   closure puts the landmarks of one submap onto the same true landmarks of the other, with its
-  relative-pose error against the true bases beside. The :class:`~submap_slam.runner.Result`
-  does not carry the closures' transforms nor where each submap begins:
-  :func:`loop_closures_from_estimator` reads them from the estimator after the run.
+  relative-pose error against the true bases beside; :func:`loop_closures_from_result` reads
+  the closures (accepted, or all proposed) from the run's diagnostics.
 
 Definitions used by :func:`association_scores`:
 
@@ -59,7 +58,7 @@ __all__ = [
     "association_scores",
     "map_agreement",
     "loop_closure_scores",
-    "loop_closures_from_estimator",
+    "loop_closures_from_result",
 ]
 
 
@@ -261,35 +260,27 @@ class LoopClosures:
     base_pose_index: np.ndarray
 
 
-def loop_closures_from_estimator(estimator: Any, proposed: bool = False) -> LoopClosures:
-    """The loop closures of a finished :class:`~submap_slam.submapping.SubmapEstimator`.
-
-    Use it on an estimator built by the caller and passed to :func:`~submap_slam.runner.run`:
-    the :class:`~submap_slam.runner.Result` does not carry the closures' transforms or the
-    submaps' first poses. Nothing of the estimator is changed.
+def loop_closures_from_result(result: Any, proposed: bool = False) -> LoopClosures:
+    """The loop closures of a finished ``submap`` run, from ``Result.diagnostics``.
 
     Args:
-        estimator: the estimator after the run.
-        proposed: ``False``: the closures it accepted (fused into the graph) — the edges of
-            kind ``"loop"`` of its submap graph with their ``rel`` (pose of the higher-numbered
-            base in the lower one's frame), the same pairs as ``Result.diagnostics["loop_edges"]``.
-            ``True``: every closure the matcher (CCDA) proposed, before the pairwise-consistency
-            check — the hypotheses of its ``consistency`` (PCM) record; with PCM disabled every
-            proposal was accepted, so these are the accepted ones.
+        result: a :class:`~submap_slam.runner.Result` of the ``submap`` method.
+        proposed: ``False``: the closures it accepted (fused into the graph; diagnostics
+            ``loop_edges`` / ``loop_transforms``). ``True``: every closure the matcher proposed,
+            before the pairwise-consistency check (``loop_proposal_edges`` /
+            ``loop_proposal_transforms``; the accepted ones when PCM is off).
+
+    Raises:
+        ValueError: the result is not from the ``submap`` method.
     """
-    first = np.array([s.first_pose for s in estimator.submaps], dtype=np.int64)
-    edges, transforms = [], []
-    if proposed and estimator.config.loop_closure.pcm:
-        for h in estimator.consistency.hypotheses:
-            edges.append((h.i, h.j))
-            transforms.append(np.asarray(h.transform, dtype=float))
-    else:
-        for u, v, data in estimator.submap_graph.edges(data=True):
-            if data["kind"] != "loop":
-                continue
-            edges.append((min(u, v), max(u, v)))  # rel is always the higher base in the lower one's frame
-            transforms.append(np.asarray(data["rel"], dtype=float))
-    return LoopClosures(np.array(edges, dtype=np.int64).reshape(-1, 2), np.array(transforms).reshape(-1, 3), first)
+    d = result.diagnostics
+    prefix = "loop_proposal" if proposed else "loop"
+    if f"{prefix}_edges" not in d:
+        raise ValueError(f"the result has no '{prefix}_edges' diagnostic: loop closures exist only in a 'submap' run")
+    edges = np.asarray(d[f"{prefix}_edges"], dtype=np.int64).reshape(-1, 2)
+    transforms = np.asarray(d[f"{prefix}_transforms"], dtype=float).reshape(-1, 3)
+    # each transform is the higher-numbered base in the lower one's frame, whatever the edge's order
+    return LoopClosures(np.sort(edges, axis=1), transforms, np.asarray(d["submap_first_poses"], dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -340,7 +331,7 @@ def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: A
     ``rotation_errors``).
 
     Args:
-        closures: the closures (:func:`loop_closures_from_estimator`).
+        closures: the closures (:func:`loop_closures_from_result`).
         result: the run's :class:`~submap_slam.runner.Result` (``observation_labels`` and
             ``observation_ids`` are read).
         dataset: the run's :class:`~submap_slam.stream.Dataset`, with ground truth (its steps

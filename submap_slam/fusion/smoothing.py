@@ -135,13 +135,14 @@ class RefinedSubmap:
         cov: ``(3 + 2m, 3 + 2m)`` its joint covariance, in the EKF's coordinates (``x, y, θ``
             and landmark ``x, y``, all in the base frame).
         poses: ``(k + 1, 3)`` the local path.
-        pose_covs: ``(k + 1, 3, 3)`` its marginal covariances (base frame).
+        pose_covs: ``(k + 1, 3, 3)`` its marginal covariances (base frame), or ``None`` when
+            not asked for.
     """
 
     state: np.ndarray
     cov: np.ndarray
     poses: np.ndarray
-    pose_covs: np.ndarray
+    pose_covs: np.ndarray | None
 
 
 def refine_submap(
@@ -151,6 +152,7 @@ def refine_submap(
     poses: np.ndarray,
     labels: np.ndarray,
     landmarks: np.ndarray,
+    pose_covariances: bool = True,
 ) -> RefinedSubmap:
     """Solve a closed submap's own odometry and detections as a batch problem from its filtered
     estimate: the EKF linearises each step once at the filtered state, the batch solution
@@ -162,6 +164,8 @@ def refine_submap(
         poses: ``(k + 1, 3)`` the filtered local path (pose 0 at the origin), initial guess.
         labels: ``(m,)`` the submap's landmark labels, order of the returned state.
         landmarks: ``(m, 2)`` their filtered positions, initial guess.
+        pose_covariances: compute the path's marginal covariances (most of the cost of a long
+            submap); ``False``: :attr:`RefinedSubmap.pose_covs` is ``None``.
 
     Raises:
         RuntimeError: the problem is ill-posed (GTSAM's indeterminant linear system).
@@ -174,21 +178,24 @@ def refine_submap(
     keys = [pose_key(k), *(landmark_key(g) for g in labels.tolist())]
     path = np.array([from_pose2(solution.atPose2(key)) for key in pose_keys])
     path[0] = 0.0  # held there by a 1e-9 prior: the base by definition
-    pose_covs, _ = _marginal_covariances(graph, solution, pose_keys, [])
     state = np.concatenate([path[-1], *(solution.atPoint2(key) for key in keys[1:])])
     J = np.eye(len(state))  # GTSAM tangent (body frame) → the EKF's (x, y, θ) of the end pose
     c, s = np.cos(path[-1, 2]), np.sin(path[-1, 2])
     J[:2, :2] = [[c, -s], [s, c]]
     cov = J @ _joint_covariance(graph, solution, keys) @ J.T
-    world_covs = np.array([pose_cov_body_to_world(p[2], c) for p, c in zip(path, pose_covs)])
-    world_covs[0] = 0.0
+    world_covs = None
+    if pose_covariances:
+        body_covs, _ = _marginal_covariances(graph, solution, pose_keys, [])
+        world_covs = np.array([pose_cov_body_to_world(p[2], c) for p, c in zip(path, body_covs)])
+        world_covs[0] = 0.0
     return RefinedSubmap(state, 0.5 * (cov + cov.T), path, world_covs)
 
 
 def _joint_covariance(graph: gtsam.NonlinearFactorGraph, solution: gtsam.Values, keys: list[int]) -> np.ndarray:
     """Joint covariance of ``keys`` (GTSAM tangent coordinates): dense inverse of a small problem
     (up to :data:`DENSE_LIMIT` unknowns), one GTSAM joint-marginal query otherwise."""
-    others = [key for key in solution.keys() if key not in set(keys)]
+    known = set(keys)
+    others = [key for key in solution.keys() if key not in known]
     if sum(key_dim(key) for key in [*keys, *others]) > DENSE_LIMIT:
         return gtsam.Marginals(graph, solution).jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
     ordering = gtsam.Ordering()
@@ -275,7 +282,8 @@ def _marginal_covariances(
     tree (:func:`~submap_slam.fusion.covariance.factor_joint_covariances`).
     """
     wanted = [*pose_keys, *landmark_keys]
-    others = [key for key in solution.keys() if key not in set(wanted)]
+    known = set(wanted)
+    others = [key for key in solution.keys() if key not in known]
     n_pose = 3 * len(pose_keys)
     if n_pose + 2 * (len(landmark_keys) + len(others)) > DENSE_LIMIT:
         blocks = factor_joint_covariances(graph, solution, [[key] for key in wanted])
