@@ -657,30 +657,18 @@ class SubmapEstimator(Estimator):
         return np.concatenate(poses), np.concatenate(covs)
 
     def landmark_map(self) -> LandmarkMap:
-        """The global map. After :meth:`finalize` with ``smooth_paths`` it comes from the
-        smoothed solves of the submaps, like the path, so map and path are one solution:
-
-        - ``joint``: each landmark from the solve of the last submap that observed it (each
-          solve holds everything the graph knows, with its own detections relinearised). The
-          last rather than the most observing: on the two-lap toolbox world (6 seeds) the last
-          gives 0.97–1.02× the batch optimum's landmark RMSE, the most observing 1.05–1.14×.
-        - ``pose_graph``: the solves know only the submap's own detections of a landmark, so its
-          copies are fused by their information, as without smoothing.
-        """
+        """The global map: in ``joint`` mode the global estimate of the landmarks (the smoothed
+        paths are solved with them held there, so map and paths are one solution) with their
+        joint marginals. In ``pose_graph`` mode each submap's copies of a landmark fused by
+        their information; after :meth:`finalize` with ``smooth_paths``, the copies of the
+        smoothed solves (two-lap toolbox world, 6 seeds: landmark RMSE 1.34–1.83× the batch
+        optimum's, against 1.55–2.0× from the filtered copies; both overconfident)."""
         fused = self._fused_map()
-        if self._smoothed is None:
+        if self._smoothed is None or self.config.fusion == "joint":
             return fused
-        row_of = {g: r for r, g in enumerate(fused.labels.tolist())}
-        if self.config.fusion == "pose_graph":
-            copies = ((self._canonical(g), p, c) for s in self._smoothed
-                      for g, p, c in zip(s.landmark_ids.tolist(), s.landmarks, s.landmark_covs))
-            return _information_fusion(copies, fused)
-        xy, cov = fused.xy.copy(), fused.cov.copy()
-        for smoothed in self._smoothed:  # in submap order: a later solve overwrites an earlier one
-            for g, p, c in zip(smoothed.landmark_ids.tolist(), smoothed.landmarks, smoothed.landmark_covs):
-                if (row := row_of.get(self._canonical(g))) is not None:
-                    xy[row], cov[row] = p, c
-        return LandmarkMap(fused.labels, xy, cov)
+        copies = ((self._canonical(g), p, c) for s in self._smoothed
+                  for g, p, c in zip(s.landmark_ids.tolist(), s.landmarks, s.landmark_covs))
+        return _information_fusion(copies, fused)
 
     def _fused_map(self) -> LandmarkMap:
         if self.config.fusion == "joint":
