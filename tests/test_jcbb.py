@@ -218,9 +218,10 @@ def grid_scene(rng):
 
 def test_rjc_finds_the_jcbb_answer_with_the_stated_probability():
     """Over 100 grid scenes and seeds, RJC (P_fail = 0.01) returns JCBB's pairing at least 95 %
-    of the time (the slack covers completions that end one pairing short or in a tie of larger
-    d², which the RANSAC bound does not count); one draw only (P_fail → 1) does much worse
-    (82 %), so the draws matter."""
+    of the time: a true success rate of 99 % gives 95 or more hits with probability 0.9995
+    (binomial), and 98 hits — what this run gets — with probability 0.26, so the bound is the
+    stated rate's, not a loosened one. One draw only (P_fail → 1) does much worse (82 %), so the
+    draws matter."""
     p_fail = 0.01
     hits = single_hits = draws = 0
     for seed in range(100):
