@@ -6,8 +6,8 @@ runs is measured with the plain EKF (``runner.run("ekf", dataset, {"association"
 ``known`` is the reference: perfect association), and submap SLAM in ``nn`` mode (local nearest
 neighbour; between submaps CCDA gated by the submap graph's pose prior, then the pairwise
 consistency check of the loop closures; after a kidnap, CCDA without a prior) with ``SUBMAP``
-below, and again with ``SUBMAP_STRICT`` (new landmarks confirmed after three sightings, not two:
-the default two suits Victoria Park's sparse tree detections, three removes most clutter).
+below, and again with ``SUBMAP_LENIENT`` (new landmarks confirmed after two sightings, the
+default three's predecessor: chance clutter hits then make landmarks).
 Worlds (``load_dataset``):
 
 - a **density × clutter grid**: ``sim:dense`` (a 60 m × 20 m loop road driven twice, landmarks
@@ -69,9 +69,9 @@ SUBMAP: dict[str, Any] = {
     # submap every step or two; 10 m keeps submaps of a few scans' worth of road everywhere.
     "closing": {"max_landmarks": 60, "max_distance": 10.0},
 }
-# the same with a stricter confirmation of new landmarks (three sightings within the window, not
-# two): two chance clutter hits in one gate no longer make a landmark
-SUBMAP_STRICT: dict[str, Any] = {**SUBMAP, "local": {"association": {"mode": "nn", "confirm_after": 3}}}
+# the same with the lenient confirmation of new landmarks that was the default (two sightings
+# within the window, not three): two chance clutter hits in one gate make a landmark
+SUBMAP_LENIENT: dict[str, Any] = {**SUBMAP, "local": {"association": {"mode": "nn", "confirm_after": 2}}}
 
 COLUMNS = [
     ("world", "world", ""),
@@ -95,7 +95,7 @@ def methods() -> list[tuple[str, str, dict[str, Any]]]:
 
     out = [(f"ekf/{mode}", "ekf", {"association": {"mode": mode}}) for mode in ASSOCIATORS]
     out.append(("submap/nn", "submap", SUBMAP))
-    out.append(("submap/nn, confirm 3", "submap", SUBMAP_STRICT))
+    out.append(("submap/nn, confirm 2", "submap", SUBMAP_LENIENT))
     return out
 
 
@@ -308,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     wall = time.perf_counter() - t_start
     settings = {"quick": args.quick, "densities": densities, "clutter": clutter, "seeds": seeds,
-                "methods": method_labels, "world": WORLD, "submap": SUBMAP, "submap_strict": SUBMAP_STRICT, "budget_s": args.budget,
+                "methods": method_labels, "world": WORLD, "submap": SUBMAP, "submap_lenient": SUBMAP_LENIENT, "budget_s": args.budget,
                 "kidnap_fraction": KIDNAP_FRACTION}
     args.out.mkdir(parents=True, exist_ok=True)
     text = write_markdown(args.out / "association.md", table, settings, info, wall)

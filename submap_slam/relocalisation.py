@@ -41,7 +41,9 @@ class RelocalisationConfig(BaseModel):
             of ~10 trees in view), is not a miss. A robot in the right place matches most of
             them; a kidnapped one at most a few, by chance (the corridor world: 1 of 14
             detections, 8 landmarks expected).
-        min_expected: landmarks the local map must predict in view for a scan to count.
+        min_expected: landmarks the local map must predict in view, and detections the scan
+            must have, for a scan to count (Victoria Park: scans of 1–2 detections, none of
+            them matching, are common and made a false kidnap).
         min_sightings: only landmarks seen in this many scans are expected: a landmark made of
             two chance clutter hits is confirmed but never seen again (with 3 clutter
             detections a scan, such landmarks alone made 1–3 false kidnaps a run).
@@ -111,6 +113,8 @@ class LostDetector:
         if expected < self.config.min_expected or matched >= self.config.max_matched_fraction * min(expected, detections):
             self.streak = 0  # a place the local map knows too little of, or enough matches: no streak
             return False
+        if detections < self.config.min_expected:
+            return False  # one or two detections that match nothing: new trees, not evidence
         if self.streak == 0:
             self.streak_labels = self._confirmed.copy()
             self.streak_step = step_index

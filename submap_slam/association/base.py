@@ -37,7 +37,11 @@ class AssociationConfig(BaseModel):
             landmark only if its d² to every landmark exceeds this quantile (0.9999 → 18.4).
             Detections between the two gates are ambiguous and dropped, which avoids duplicates.
         confirm_after: sightings (including the first) that confirm a provisional landmark.
-            ``1`` confirms at once. Known-association mode always confirms at once.
+            ``1`` confirms at once. Known-association mode always confirms at once. With 2,
+            two chance hits in one gate make a landmark: ~100 clutter landmarks at 3 false
+            detections a scan (``benchmarks/association.py``), and merged landmarks in the
+            aliased world whose submaps then closed 54 false loops; 3 removes both (5 and 0)
+            at equal recall and equal accuracy on raw Victoria Park (GPS RMSE 2.53 m vs 2.58 m).
         provisional_scans: scans (steps with detections) after which a landmark still
             unconfirmed is pruned from the state.
         jcbb_max_nodes: bound on the interpretation-tree nodes JCBB visits in one scan. The
@@ -61,7 +65,7 @@ class AssociationConfig(BaseModel):
     mode: Literal["known", "nn", "jcbb", "rjc"] = "known"
     match_confidence: float = Field(0.95, gt=0.0, lt=1.0)
     new_confidence: float = Field(0.9999, gt=0.0, lt=1.0)
-    confirm_after: int = Field(2, ge=1)
+    confirm_after: int = Field(3, ge=1)
     provisional_scans: int = Field(10, ge=1)
     jcbb_max_nodes: int = Field(20_000, ge=1)
     rjc_sample_size: int = Field(2, ge=1)
