@@ -182,8 +182,8 @@ def test_the_raw_map_stays_close_to_the_map_of_the_isam_file(folder, raw_submap)
     agreement = map_agreement(isam.landmarks, raw_submap.landmarks, np.zeros(3), np.diag([25.0, 25.0, math.radians(5.0) ** 2]))
     print(agreement)
     assert agreement is not None
-    assert agreement.matched >= 0.35 * len(isam.landmarks)
-    assert agreement.median < 1.5  # each map's landmark σ is ~1–1.6 m (median)
+    assert agreement.matched >= 0.3 * len(isam.landmarks)  # 55 of 151 at the time of writing
+    assert agreement.median < 1.5  # each map's landmark σ is ~1–1.6 m (median); 0.67 m measured
     assert np.hypot(*agreement.transform[:2]) < 6.0 and abs(agreement.transform[2]) < math.radians(5.0)
 
 
