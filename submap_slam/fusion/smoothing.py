@@ -194,12 +194,21 @@ def refine_submap(
 def _joint_covariance(graph: gtsam.NonlinearFactorGraph, solution: gtsam.Values, keys: list[int]) -> np.ndarray:
     """Joint covariance of ``keys`` (GTSAM tangent coordinates): dense inverse of a small problem
     (up to :data:`DENSE_LIMIT` unknowns), one GTSAM joint-marginal query otherwise."""
-    known = set(keys)
-    others = [key for key in solution.keys() if key not in known]
-    if sum(key_dim(key) for key in [*keys, *others]) > DENSE_LIMIT:
+    if sum(key_dim(key) for key in solution.keys()) > DENSE_LIMIT:
         return gtsam.Marginals(graph, solution).jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
+    return _dense_covariance(graph, solution, keys)
+
+
+def _dense_covariance(graph: gtsam.NonlinearFactorGraph, solution: gtsam.Values, keys: list[int]) -> np.ndarray:
+    """Joint covariance of ``keys`` from the Cholesky factor of the problem's dense information
+    matrix (its columns for ``keys`` only).
+
+    Raises:
+        RuntimeError: the information matrix is not positive definite.
+    """
+    known = set(keys)
     ordering = gtsam.Ordering()
-    for key in [*keys, *others]:
+    for key in [*keys, *(key for key in solution.keys() if key not in known)]:
         ordering.push_back(key)
     information, _ = graph.linearize(solution).hessian(ordering)
     n = sum(key_dim(key) for key in keys)
@@ -282,24 +291,12 @@ def _marginal_covariances(
     tree (:func:`~submap_slam.fusion.covariance.factor_joint_covariances`).
     """
     wanted = [*pose_keys, *landmark_keys]
-    known = set(wanted)
-    others = [key for key in solution.keys() if key not in known]
-    n_pose = 3 * len(pose_keys)
-    if n_pose + 2 * (len(landmark_keys) + len(others)) > DENSE_LIMIT:
-        blocks = factor_joint_covariances(graph, solution, [[key] for key in wanted])
-        return (np.array(blocks[: len(pose_keys)]).reshape(-1, 3, 3),
-                np.array(blocks[len(pose_keys):]).reshape(-1, 2, 2))
-    ordering = gtsam.Ordering()
-    for key in [*wanted, *others]:
-        ordering.push_back(key)
-    information, _ = graph.linearize(solution).hessian(ordering)
-    try:
-        factor = cho_factor(information)
-    except np.linalg.LinAlgError as e:
-        raise RuntimeError(f"the submap's information matrix is not positive definite ({e})") from e
-    n_wanted = n_pose + 2 * len(landmark_keys)
-    cov = cho_solve(factor, np.eye(len(information))[:, :n_wanted])[:n_wanted]
     k, n = len(pose_keys), len(landmark_keys)
+    if sum(key_dim(key) for key in solution.keys()) > DENSE_LIMIT:
+        blocks = factor_joint_covariances(graph, solution, [[key] for key in wanted])
+        return np.array(blocks[:k]).reshape(-1, 3, 3), np.array(blocks[k:]).reshape(-1, 2, 2)
+    cov = _dense_covariance(graph, solution, wanted)
+    n_pose = 3 * k
     pose_blocks = cov[:n_pose, :n_pose].reshape(k, 3, k, 3)[np.arange(k), :, np.arange(k), :]
     landmark_blocks = cov[n_pose:, n_pose:].reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n), :]
     return pose_blocks, landmark_blocks
