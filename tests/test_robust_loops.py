@@ -5,22 +5,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from submap_slam.datasets import ToolboxWorldConfig, simulate
 from submap_slam.runner import evaluate, run
 from submap_slam.submapping import SubmapEstimator
 
 CCDA = {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 12}}
 ALIAS_SHIFT = np.array([6.0, -4.0, 0.15])  # a look-alike place 7 m away, turned by 9°
-
-
-@pytest.fixture(scope="module")
-def two_loops():
-    return simulate(ToolboxWorldConfig(loops=2), seed=3)
-
-
-@pytest.fixture(scope="module")
-def batch_optimum(two_loops):
-    return evaluate(run("batch", two_loops), two_loops)
 
 
 def _inject_aliases(monkeypatch, every: int = 3) -> list[int]:

@@ -12,17 +12,6 @@ KNOWN = {"local": {"association": {"mode": "known"}}, "closing": {"max_landmarks
 CCDA = {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 12}}
 
 
-@pytest.fixture(scope="module")
-def two_loops():
-    """The toolbox world driven twice around: the second lap closes loops with the first."""
-    return simulate(ToolboxWorldConfig(loops=2), seed=3)
-
-
-@pytest.fixture(scope="module")
-def batch_optimum(two_loops):
-    return evaluate(run("batch", two_loops), two_loops)
-
-
 def test_every_step_and_detection_is_used_in_exactly_one_submap(two_loops):
     estimator = make_estimator("submap", EstimatorSetup.from_dataset(two_loops), KNOWN)
     for step in two_loops.steps:
