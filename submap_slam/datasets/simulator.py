@@ -18,6 +18,9 @@ Scenarios, each described by a validated (pydantic) configuration:
     with period ``period`` along it, so every place has identical twins ``period`` apart and a
     map matched without a (good) pose prior finds wrong but perfectly consistent
     correspondences.
+* :class:`WaypointWorldConfig` — landmarks and a route given point by point, driven by the
+  unicycle of the procedural and corridor worlds: any layout and trajectory shape a caller
+  builds (``submap_slam/datasets/random_worlds.py`` draws them at random).
 
 Association stressors available in every scenario: clutter and missed detections
 (:class:`SensorConfig` ``clutter_rate``, ``p_detect``) and a kidnap (``kidnap_at_step``,
@@ -77,6 +80,7 @@ __all__ = [
     "CorridorWorldConfig",
     "DenseWorldConfig",
     "AliasedWorldConfig",
+    "WaypointWorldConfig",
     "WorldConfig",
     "simulate",
 ]
@@ -344,19 +348,49 @@ class AliasedWorldConfig(CorridorWorldConfig):
         return self
 
 
+class WaypointWorldConfig(_RouteDrivingConfig):
+    """Landmarks and a route given point by point.
+
+    A unicycle robot starts at ``route[0]`` heading towards ``route[1]`` and drives to the
+    waypoints in turn with the heading controller of the unicycle worlds (its fields:
+    ``speed``, ``dt``, ``max_turn_rate``, ``heading_gain``, ``waypoint_radius``, ``n_steps``,
+    ``observe_every``, ``sigma_v``, ``sigma_omega``; see ``_RouteDrivingConfig``). With
+    ``n_steps = None`` the run ends at the last waypoint; with ``n_steps`` set the route is
+    cycled, and must then be closed (last waypoint equal to the first). Landmark ``i`` is
+    ``landmarks[i]``.
+    """
+
+    kind: Literal["waypoints"] = "waypoints"
+    landmarks: tuple[tuple[float, float], ...] = Field(..., min_length=1, description="[m, m] world frame")
+    route: tuple[tuple[float, float], ...] = Field(..., min_length=2, description="[m, m] waypoints, world frame")
+    sensor: SensorConfig = Field(default_factory=SensorConfig)
+
+    @model_validator(mode="after")
+    def _check_route(self) -> "WaypointWorldConfig":
+        for i, (a, b) in enumerate(zip(self.route[:-1], self.route[1:])):
+            if math.dist(a, b) <= self.waypoint_radius:
+                raise ValueError(f"route: waypoints {i} and {i + 1} are within waypoint_radius ({self.waypoint_radius} m)")
+        if self.n_steps is not None and self.route[-1] != self.route[0]:
+            raise ValueError("route: with n_steps set the route is cycled and must end at its first waypoint")
+        return self
+
+
 WorldConfig = Annotated[
-    ToolboxWorldConfig | ProceduralWorldConfig | CorridorWorldConfig | DenseWorldConfig | AliasedWorldConfig,
+    ToolboxWorldConfig | ProceduralWorldConfig | CorridorWorldConfig | DenseWorldConfig | AliasedWorldConfig
+    | WaypointWorldConfig,
     Field(discriminator="kind"),
 ]
 """Any world configuration, told apart by its ``kind`` field (for parsing config files)."""
 
 
-def simulate(config: ToolboxWorldConfig | ProceduralWorldConfig | CorridorWorldConfig, seed: int) -> Dataset:
+def simulate(
+    config: ToolboxWorldConfig | ProceduralWorldConfig | CorridorWorldConfig | WaypointWorldConfig, seed: int
+) -> Dataset:
     """Simulate the world described by ``config``.
 
     Args:
-        config: a :class:`ToolboxWorldConfig`, :class:`ProceduralWorldConfig` or
-            :class:`CorridorWorldConfig` (or one of its presets).
+        config: a :class:`ToolboxWorldConfig`, :class:`ProceduralWorldConfig`,
+            :class:`CorridorWorldConfig` (or one of its presets) or :class:`WaypointWorldConfig`.
         seed: non-negative integer; the same ``(config, seed)`` gives the same dataset.
 
     Returns:
@@ -373,8 +407,10 @@ def simulate(config: ToolboxWorldConfig | ProceduralWorldConfig | CorridorWorldC
         return _simulate_procedural(config, seed)
     if isinstance(config, CorridorWorldConfig):
         return _simulate_corridor(config, seed)
+    if isinstance(config, WaypointWorldConfig):
+        return _simulate_waypoints(config, seed)
     raise TypeError(
-        "simulate() needs a ToolboxWorldConfig, ProceduralWorldConfig or CorridorWorldConfig, "
+        "simulate() needs a ToolboxWorldConfig, ProceduralWorldConfig, CorridorWorldConfig or WaypointWorldConfig, "
         f"got {type(config).__name__}"
     )
 
@@ -557,8 +593,8 @@ def _drive_route(
     config: _RouteDrivingConfig, motion: UnicycleModel, route_w: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """True poses ``(K + 1, 3)`` and true controls ``(K, 2)`` ``[v m/s, ω rad/s]`` along the
-    closed route ``(W, 2)`` (``route_w[-1] == route_w[0]``), with the controller of
-    :class:`_RouteDrivingConfig`."""
+    route ``(W, 2)``, with the controller of :class:`_RouteDrivingConfig`; a route cycled
+    (``config.n_steps`` set) must be closed (``route_w[-1] == route_w[0]``)."""
     dt, speed, gain, max_rate = config.dt, config.speed, config.heading_gain, config.max_turn_rate
     radius2 = config.waypoint_radius**2
     waypoints = route_w.tolist()
@@ -626,6 +662,19 @@ def _corridor_landmarks(config: CorridorWorldConfig, rng: np.random.Generator) -
         motif = np.column_stack([x, y])[np.argsort(x, kind="stable")]
         sides.extend(motif + [k * cell, 0.0] for k in range(repeats))
     return np.concatenate(sides) if sides else np.zeros((0, 2))
+
+
+# --------------------------------------------------------------------------- waypoint world
+
+
+def _simulate_waypoints(config: WaypointWorldConfig, seed: int) -> Dataset:
+    landmarks_w = np.array(config.landmarks, dtype=float).reshape(-1, 2)
+    motion = UnicycleModel(sigma_v=config.sigma_v, sigma_omega=config.sigma_omega)
+    poses_w, controls_true = _drive_route(config, motion, np.array(config.route, dtype=float))
+    name = f"waypoints-{len(config.route)}wp-{len(landmarks_w)}lm-seed{seed}"
+    return _assemble(
+        name, config, motion, config.sensor, poses_w, controls_true, config.dt, config.observe_every, landmarks_w, seed
+    )
 
 
 # --------------------------------------------------------------------------- shared
