@@ -218,7 +218,8 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
 
     Writes trajectory.tum (TUM format, for evo), truth.tum (the true trajectory, when the
     dataset has one), reference.tum (positions of a GPS-like reference, when the dataset has
-    one; heading written as 0, compare translations only), landmarks.csv, metrics.json,
+    one; heading written as 0, compare translations only), landmarks.csv, metrics.json (with
+    "health", the divergence guard's verdict; a flagged run also prints one warning line),
     config.toml (the resolved configuration with absolute data paths, usable as --config from
     any directory) and map.png.
     """
@@ -259,6 +260,7 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
         io.write_positions_tum(out / "reference.tum", dataset.reference.times, dataset.reference.xy)
     io.write_landmarks_csv(out / "landmarks.csv", result.landmarks, result.landmark_truth_ids)
     io.write_json(out / "metrics.json", {"dataset": dataset.name, "method": method, **metrics,
+                                         "health": result.diagnostics["health"],
                                          "diagnostics": _scalar_diagnostics(result.diagnostics)})
     io.write_toml(out / "config.toml", {"run": {"dataset": dataset_spec, "method": method, "seed": seed},
                                         "dataset": world.model_dump(mode="json", exclude={"kind", *SPEC_PATH_FIELDS}),

@@ -3,13 +3,16 @@
 The runner is the only place where the steps and the truth meet: it hands the estimator the
 steps (with landmark ids hidden unless the estimator is in known-association mode), times
 every step, and afterwards relates the estimator's landmark labels to the true ids for the
-metrics. Nothing flows back into the estimator. Scoring the result is
+metrics. Nothing flows back into the estimator. It also runs the divergence guard on the
+estimator's own statistics (:mod:`submap_slam.evaluation.health`: no truth), keeps its verdict
+in ``diagnostics["health"]`` and warns when it flags the run. Scoring the result is
 :func:`submap_slam.evaluation.evaluate`.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +24,7 @@ from tqdm import tqdm
 
 from .association import ASSOCIATORS
 from .estimators import Estimator, EstimatorSetup, LandmarkMap, make_estimator
+from .evaluation.health import check_health
 from .stream import UNKNOWN_ID, Dataset
 
 __all__ = ["Result", "run"]
@@ -43,7 +47,8 @@ class Result:
             the detections it was given), ``UNKNOWN_ID`` where there is no truth or it came from clutter.
         step_times: ``(K,)`` s, wall time of each ``process`` call.
         finalize_time: s, wall time of ``finalize``.
-        diagnostics: the estimator's diagnostics.
+        diagnostics: the estimator's diagnostics, and ``health``: the divergence guard's
+            verdict (:meth:`~submap_slam.evaluation.health.Health.as_dict`).
         observation_labels: ``(N,)`` label given to every detection (``-1``: not used), in stream order.
         observation_ids: ``(N,)`` the true id of every detection, in stream order (for association metrics).
     """
@@ -90,6 +95,10 @@ def run(
         ValueError: the estimator associates by landmark id (known association, or a method
             that has no other) but the dataset has detections and none of them has an id
             (raw Victoria Park): it would map nothing. The message names the alternatives.
+
+    Warns:
+        RuntimeWarning: the divergence guard flags the run (:mod:`submap_slam.evaluation.health`):
+            what looks wrong and what to try, in one line.
     """
     with threadpool_limits(limits=blas_threads, user_api="blas"):
         return _run(method, dataset, config, progress)
@@ -120,6 +129,12 @@ def _run(method, dataset, config, progress) -> Result:
     landmark_map = estimator.landmark_map()
     observation_labels = estimator.final_labels(np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64))
     observation_ids = np.concatenate(ids) if ids else np.zeros(0, dtype=np.int64)
+    diagnostics = estimator.diagnostics()
+    health = check_health(diagnostics, landmark_map.labels, landmark_map.xy, landmark_map.cov)
+    diagnostics["health"] = health.as_dict(estimator.name, estimator.association_mode)
+    if health.flagged:
+        warnings.warn(f"{estimator.name} on {dataset.name}: {diagnostics['health']['message']}", RuntimeWarning,
+                      stacklevel=3)
     return Result(
         method=estimator.name,
         association=estimator.association_mode,
@@ -132,7 +147,7 @@ def _run(method, dataset, config, progress) -> Result:
         landmark_truth_ids=_majority_ids(landmark_map.labels, observation_labels, observation_ids),
         step_times=step_times,
         finalize_time=finalize_time,
-        diagnostics=estimator.diagnostics(),
+        diagnostics=diagnostics,
         observation_labels=observation_labels,
         observation_ids=observation_ids,
     )

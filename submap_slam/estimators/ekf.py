@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial import cKDTree
 
 from ..association import AssociationConfig, make_associator
-from ..ekf import EKFSlam
+from ..ekf import ROBOT_DIM, EKFSlam
 from ..stream import Step
 from .base import Estimator, LandmarkMap
 from .registry import register
@@ -159,4 +160,22 @@ class EKFSlamEstimator(Estimator):
         if self.nis:
             nis = np.array(self.nis)
             d["nis"], d["nis_dof"] = nis[:, 0], nis[:, 1].astype(int)
+        d["landmark_pairs"], d["landmark_pair_cross_covs"] = self._neighbour_cross_covariances()
         return d
+
+    def _neighbour_cross_covariances(self, neighbours: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """Label pairs ``(P, 2)`` of each confirmed landmark with its ``neighbours`` nearest, and
+        their cross-covariances ``(P, 2, 2)`` m² (for the map test of
+        :mod:`submap_slam.evaluation.health`, which compares as many neighbours)."""
+        slots = self.confirmed_slots()
+        if len(slots) < 2:
+            return np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 2))
+        xy = self.ekf.landmarks()[slots]
+        _, near = cKDTree(xy).query(xy, k=min(neighbours + 1, len(slots)))
+        pairs = np.stack([np.repeat(np.arange(len(slots)), near.shape[1]), near.ravel()], axis=1)
+        a, b = np.unique(np.sort(pairs[pairs[:, 0] != pairs[:, 1]], axis=1), axis=0).T
+        rows = ROBOT_DIM + 2 * slots[:, None] + np.arange(2)  # the state rows of each slot's landmark
+        P = self.ekf.P
+        cross = P[rows[a][:, :, None], rows[b][:, None, :]]
+        labels = self.ekf.labels[slots]
+        return np.stack([labels[a], labels[b]], axis=1), cross

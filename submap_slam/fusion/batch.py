@@ -232,11 +232,11 @@ class FullSlamProblem:
         optimiser stops at ``max_iterations`` or converges to a χ² above its :data:`PLAUSIBLE`
         quantile, again from iSAM2, keeping the lower ½χ². ``covariances=False`` leaves the
         covariances NaN. :attr:`diagnostics` records ``initialisation``, ``optimizer``,
-        ``factors``, ``poses``, ``landmarks``, ``odometry_error`` (½χ² of :attr:`initial`),
-        ``initialisation_used``, ``initialisation_time``, ``initial_error``,
-        ``optimisation_time``, ``iterations``, ``final_error`` (½χ²), after a retry
-        ``odometry_start_final_error`` / ``_iterations`` / ``_optimisation_time``, and
-        ``covariance_time`` (s), ``covariance_method``.
+        ``factors``, ``poses``, ``landmarks``, ``dof`` (degrees of freedom of χ² at the
+        optimum), ``odometry_error`` (½χ² of :attr:`initial`), ``initialisation_used``,
+        ``initialisation_time``, ``initial_error``, ``optimisation_time``, ``iterations``,
+        ``final_error`` (½χ²), after a retry ``odometry_start_final_error`` / ``_iterations`` /
+        ``_optimisation_time``, and ``covariance_time`` (s), ``covariance_method``.
         """
         if self.solution is not None:
             return self.read(self.solution)
@@ -249,6 +249,7 @@ class FullSlamProblem:
             factors=int(self.graph.size()),
             poses=len(self._deltas) + 1,
             landmarks=len(self._landmark_ids),
+            dof=self._degrees_of_freedom(),
             odometry_error=float(self.graph.error(self.initial)),
         )
         settings = dict(optimizer=optimizer, max_iterations=max_iterations,

@@ -102,6 +102,13 @@ class IncrementalGraph:
         return {"initial_error": initial_error, "final_error": self.graph.error(self.estimate),
                 "iterations": optimizer.iterations()}
 
+    def chi_square(self) -> tuple[float, int]:
+        """χ² of the whole graph at the current estimate (twice GTSAM's error; a robust
+        factor's loss counts as it is) and its degrees of freedom: residual dimensions minus
+        variable dimensions (the prior on the first base counts as 3 residuals)."""
+        residuals = sum(self.graph.at(i).dim() for i in range(self.graph.size()))
+        return 2.0 * float(self.graph.error(self.estimate)), int(residuals - self.estimate.dim())
+
     def joint_covariances(self, key_sets: Sequence[Sequence[int]]) -> list[np.ndarray] | None:
         """Joint marginal covariance of each key set (each the keys of one factor) at the current
         estimate, from one pass over a Bayes tree (:mod:`~submap_slam.fusion.covariance`);

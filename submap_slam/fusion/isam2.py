@@ -153,7 +153,7 @@ class ISAM2FullSlam(FullSlamProblem):
         marginal covariances (once; later calls return the same solution).
 
         :attr:`diagnostics` records ``error_after_last_step`` and ``final_error`` (½χ²),
-        ``final_iterations``, ``incremental_updates``, ``factors``, ``poses``, ``landmarks``
+        ``final_iterations``, ``incremental_updates``, ``factors``, ``poses``, ``landmarks``, ``dof``
         and ``covariance_method``.
         """
         if self.solution is not None:
@@ -168,6 +168,7 @@ class ISAM2FullSlam(FullSlamProblem):
             factors=int(self.graph.size()),
             poses=len(self._deltas) + 1,
             landmarks=len(self._landmark_ids),
+            dof=self._degrees_of_freedom(),
             final_error=float(self.graph.error(solution)),
         )
         return self._finish(solution, covariances)

@@ -183,6 +183,12 @@ class FusionStrategy(ABC):
         self.graph.update()
         return {}
 
+    def chi_square(self) -> tuple[float, int]:
+        """χ² of the global graph at its current estimate and its degrees of freedom
+        (:meth:`~.graph.IncrementalGraph.chi_square`): after the final solve, the statistic of
+        the divergence test (:mod:`submap_slam.evaluation.health`)."""
+        return self.graph.chi_square()
+
     def covariances(self) -> GlobalCovariances | None:
         """Marginal covariances of the bases and landmark variables, read off the joint
         covariance of each submap factor's variables at the current estimate; ``None``, with a
@@ -232,6 +238,14 @@ class FusionStrategy(ABC):
     def _smoothing_landmarks(self, j: int) -> dict[int, np.ndarray]:
         """Initial guess ``{global id: (2,)}`` of submap ``j``'s landmarks for :meth:`smooth`."""
 
+    def landmark_cross_covariances(self, canonical: Callable[[int], int],
+                                   covariances: GlobalCovariances | None) -> tuple[np.ndarray, np.ndarray]:
+        """Cross-covariances of pairs of global landmarks, where the strategy knows them.
+
+        Returns ``(pairs (P, 2) int, cross (P, 2, 2) m²)``: canonical ids ``(a, b)`` and
+        ``Cov(L_a, L_b)`` (world frame). Default: none (``(0, 2)``, ``(0, 2, 2)``)."""
+        return np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2, 2))
+
     @abstractmethod
     def landmark_map(self, canonical: Callable[[int], int], covariances: GlobalCovariances | None,
                      smoothed: Sequence[SmoothedSubmap] | None) -> LandmarkArrays:
@@ -274,6 +288,25 @@ class JointFusion(FusionStrategy):
 
     def _smoothing_landmarks(self, j):
         return {g: self.graph.estimate.atPoint2(landmark_key(g)) for g in self._submaps[j].global_ids.tolist()}
+
+    def landmark_cross_covariances(self, canonical, covariances):
+        """Every pair of landmarks of one submap factor, with the cross block of that factor's
+        joint marginal (:attr:`GlobalCovariances.joints`; the same global quantity whichever
+        factor holds the pair); none without the joints."""
+        if covariances is None or covariances.joints is None:
+            return super().landmark_cross_covariances(canonical, covariances)
+        pairs, cross = [], []
+        for fused, joint in zip(self._submaps, covariances.joints):
+            ids = np.array([canonical(key_index(k)) for k in list(fused.factor.keys())[2:]], dtype=np.int64)
+            a, b = np.triu_indices(len(ids), 1)
+            keep = ids[a] != ids[b]
+            a, b = a[keep], b[keep]
+            blocks = joint[6:, 6:].reshape(len(ids), 2, len(ids), 2).transpose(0, 2, 1, 3)
+            pairs.append(np.stack([ids[a], ids[b]], axis=1))
+            cross.append(blocks[a, b])
+        if not pairs:
+            return super().landmark_cross_covariances(canonical, covariances)
+        return np.concatenate(pairs).reshape(-1, 2), np.concatenate(cross).reshape(-1, 2, 2)
 
     def landmark_map(self, canonical, covariances, smoothed):
         """The landmark variables' estimate with their marginals (NaN without them). The smoothed

@@ -82,7 +82,7 @@ class SubmapEstimator(Estimator):
         if lost is not None:
             lost.before(self.local.filter)
         local_labels = self.local.process(step)
-        kidnapped = lost is not None and lost.after(self.local.filter, local_labels, len(step.observations), self.local.steps - 1)
+        kidnapped = lost is not None and lost.after(self.local.filter, local_labels, step.observations.z, self.local.steps - 1)
         labels = self.local.run_labels(local_labels)
         if kidnapped:
             # what the local map learnt since the streak of unmatched scans began is from the new place
@@ -90,7 +90,7 @@ class SubmapEstimator(Estimator):
             self.counts["kidnaps_detected"] += 1
             lost.reset()
             self._close(broken=True)
-        elif self.local.should_close() and not (lost is not None and lost.suspicious):  # at most lost_scans scans late
+        elif self.local.should_close() and not (lost is not None and lost.suspicious):  # late while the CUSUM is above 0
             self._close(broken=False)
         return labels
 
@@ -194,11 +194,17 @@ class SubmapEstimator(Estimator):
         d = super().diagnostics()
         d.update({k: int(v) for k, v in self.counts.items()})
         d["submaps"] = len(self.submaps)
+        if self._lost is not None:  # the kidnap test's largest statistic and its threshold
+            d["kidnap_statistic_max"], d["kidnap_threshold"] = self._lost.max_statistic, self._lost.threshold
         d["clique_sizes"] = np.array(self.matching.clique_sizes, dtype=np.int64)
         d.update({f"time_{k}": v for k, v in self.timing.items()})
         d["warnings"] = "; ".join(self.fusion.warnings)
         for key, value in self.batch_stats.items():
             d[f"batch_{key}"] = value
+        chi2_value, d["dof"] = self.fusion.chi_square()  # of the global graph at its final estimate
+        d["final_error"] = chi2_value / 2  # ½χ², as the batch solvers report it
+        d["landmark_pairs"], d["landmark_pair_cross_covs"] = self.fusion.landmark_cross_covariances(
+            self.matching.canonical, self._covariances)
         d["submap_bases"], _ = self.submap_frames()
         loops = self.matching.loop_edges()
         d["loop_edges"] = np.array([(u, v) for u, v, _ in loops], dtype=np.int64).reshape(-1, 2)
