@@ -130,7 +130,7 @@ def _run(method, dataset, config, progress) -> Result:
     observation_labels = estimator.final_labels(np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64))
     observation_ids = np.concatenate(ids) if ids else np.zeros(0, dtype=np.int64)
     diagnostics = estimator.diagnostics()
-    health = check_health(diagnostics, landmark_map.labels, landmark_map.xy, landmark_map.cov)
+    health = check_health(diagnostics, landmark_map.labels, landmark_map.xy, landmark_map.cov, estimator.association_mode)
     diagnostics["health"] = health.as_dict(estimator.name, estimator.association_mode)
     if health.flagged:
         warnings.warn(f"{estimator.name} on {dataset.name}: {diagnostics['health']['message']}", RuntimeWarning,

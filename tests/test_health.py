@@ -94,7 +94,7 @@ def test_landmarks_without_a_covariance_are_left_out():
 
 def test_a_diverged_solve_is_flagged_with_what_to_try():
     labels, xy, cov = _grid(n=3)
-    verdict = check_health({"final_error": 1e6, "dof": 10}, labels, xy, cov)
+    verdict = check_health({"final_error": 1e6, "dof": 10}, labels, xy, cov, "nn")
     assert verdict.flagged and verdict.chi_square.chi2 == 2e6 and not verdict.duplicates.flagged
     message = verdict.message("submap", "nn")
     assert "diverged" in message and "known association" in message and "jcbb" in message
@@ -103,7 +103,16 @@ def test_a_diverged_solve_is_flagged_with_what_to_try():
     out = verdict.as_dict()
     assert out["flagged"] and out["chi_square"]["flagged"] and out["chi_square"]["ratio"] == 2e5
     json.dumps(out)  # JSON-able
-    assert check_health({"final_error": 1.0, "dof": 10}, labels, xy, cov).message("submap", "nn") is None
+    assert check_health({"final_error": 1.0, "dof": 10}, labels, xy, cov, "nn").message("submap", "nn") is None
+
+
+def test_the_map_test_runs_only_without_ids():
+    labels, xy, cov = _grid(n=2)
+    xy[1], xy[3] = xy[0], xy[2]  # two pairs of landmarks on top of each other: half the map redundant
+    assert check_health({}, labels, xy, cov, "jcbb").duplicates.flagged
+    assert check_health({}, labels, xy, cov, "known").duplicates is None
+    assert check_health({}, labels, xy, cov, None).duplicates is None  # a method that only uses ids
+    assert check_health({}, labels, xy, cov, "nn").chi_square is None  # no statistic reported
 
 
 @pytest.mark.parametrize("method, config, source", [
@@ -126,9 +135,10 @@ def test_good_runs_of_a_simulated_world_are_not_flagged(method, config, source):
         assert c["dof"] == result.diagnostics["nis_dof"].sum()
     else:
         assert c["chi2"] == pytest.approx(2 * result.diagnostics["final_error"])
-    assert d["landmarks"] == len(result.landmarks) and d["redundant"] == 0
-    if method != "batch":  # the filter's and the submap graph's cross-covariances are used
-        assert d["with_cross_covariances"] > 0
+    if result.association in (None, "known"):
+        assert d is None
+    else:  # the filter's and the submap graph's cross-covariances are used
+        assert d["landmarks"] == len(result.landmarks) and d["redundant"] == 0 and d["with_cross_covariances"] > 0
 
 
 def test_the_cli_writes_the_verdict_and_one_warning_line(tmp_path, monkeypatch):

@@ -53,9 +53,9 @@ DUPLICATE_CONFIDENCE = AssociationConfig.model_fields["match_confidence"].defaul
 DUPLICATE_SHARE = 0.25
 """Share of the map's landmarks that may be redundant (beyond one per group of mutually
 gated landmarks) before the map is flagged. A correct map has a few such landmarks: distinct
-ones closer than their uncertainty whose cross-covariance is not known (with the ids, up to 6%
-of the shared datasets' submap maps); a map whose loops were never closed has most of its
-landmarks twice or more."""
+ones closer than their uncertainty whose cross-covariance is not known (up to 6% of the shared
+datasets' submap maps made with the ids, where the test does not run: :func:`check_health`);
+a map whose loops were never closed has most of its landmarks twice or more."""
 
 NEIGHBOURS = 8
 """Nearest neighbours each landmark is compared with."""
@@ -226,9 +226,12 @@ def duplicate_check(labels: np.ndarray, xy: np.ndarray, cov: np.ndarray, pairs: 
                           float(confidence), float(bound), bool(share > bound))
 
 
-def check_health(diagnostics: dict[str, Any], labels: np.ndarray, xy: np.ndarray, cov: np.ndarray) -> Health:
+def check_health(diagnostics: dict[str, Any], labels: np.ndarray, xy: np.ndarray, cov: np.ndarray,
+                 association: str | None = None) -> Health:
     """Both checks on one run's ``diagnostics`` and map (``labels`` ``(M,)``, ``xy`` ``(M, 2)``,
-    ``cov`` ``(M, 2, 2)``), with the module's defaults.
+    ``cov`` ``(M, 2, 2)``), with the module's defaults. The map test runs only when the run
+    associated without ids (``association`` neither ``None`` nor ``"known"``): with the ids, one
+    landmark per id is what the map is, and nearby landmarks are distinct by construction.
 
     The χ² test reads ``final_error`` and ``dof`` (a factor-graph solve) or ``nis`` and
     ``nis_dof`` (per-update arrays, the EKF); the map test the optional ``landmark_pairs``
@@ -239,6 +242,8 @@ def check_health(diagnostics: dict[str, Any], labels: np.ndarray, xy: np.ndarray
         chi_square = chi_square_check(2.0 * float(diagnostics["final_error"]), int(diagnostics["dof"]), "global solve")
     elif diagnostics.get("nis") is not None and len(diagnostics["nis"]):
         chi_square = chi_square_check(float(np.sum(diagnostics["nis"])), int(np.sum(diagnostics["nis_dof"])), "NIS")
-    duplicates = duplicate_check(labels, xy, cov, diagnostics.get("landmark_pairs"),
-                                 diagnostics.get("landmark_pair_cross_covs"))
+    duplicates = None
+    if association not in (None, "known"):
+        duplicates = duplicate_check(labels, xy, cov, diagnostics.get("landmark_pairs"),
+                                     diagnostics.get("landmark_pair_cross_covs"))
     return Health(chi_square, duplicates)
