@@ -42,7 +42,7 @@ Layouts (``layout``, equally likely), over the route's square grown by half a se
 ``uniform`` (a uniform random field), ``grid`` (a square lattice, randomly rotated and offset,
 jittered by ``grid_jitter`` 0 – 0.1 of its spacing: places alike), ``clusters`` (Gaussian clumps
 of ``cluster_size`` 4 – 15 landmarks on average, spread ``cluster_spread`` 0.03 – 0.15 ·
-``max_range``, at uniform centres) and ``corridor`` (a uniform field kept only within
+``max_range``, at uniform centres; at least three clumps) and ``corridor`` (a uniform field kept only within
 ``corridor_band`` 0.3 – 0.8 · ``max_range`` of the route: nothing to see off the path).
 
 Routes (``route``, equally likely), in the square ``[0, L]²``, ``L = region_to_range ·
