@@ -203,6 +203,30 @@ class EKFSlam:
         self.num_landmarks += k
         return slots
 
+    def merge(self, keep: int, drop: int) -> float:
+        """Landmarks in slots ``keep`` and ``drop`` are one object: condition on ``l_keep − l_drop = 0``
+        (an exact linear observation, one EKF update) and delete ``drop``.
+
+        Returns the statistic ``d² = Δᵀ S⁻¹ Δ`` of ``Δ = l_keep − l_drop`` with
+        ``S = P_kk + P_dd − P_kd − P_dk`` (χ²₂ when they are one object).
+        """
+        d = self.dim
+        P = self._P[:d, :d]
+        k = ROBOT_DIM + 2 * keep + np.arange(2)
+        r = ROBOT_DIM + 2 * drop + np.arange(2)
+        delta = self._x[k] - self._x[r]
+        PHt = P[:, k] - P[:, r]  # (d, 2)
+        S = PHt[k] - PHt[r]
+        S = 0.5 * (S + S.T)
+        L = np.linalg.cholesky(S)
+        A = solve_triangular(L, PHt.T, lower=True)  # (2, d)
+        w = solve_triangular(L, -delta, lower=True)
+        self._x[:d] += A.T @ w
+        self._x[2] = wrap_angle(self._x[2])
+        P -= A.T @ A
+        self.remove(np.array([drop]))
+        return float(w @ w)
+
     def remove(self, slots: np.ndarray) -> None:
         """Delete the landmarks in ``slots``; later slots are renumbered (labels are kept)."""
         slots = np.unique(np.asarray(slots, dtype=np.int64))

@@ -38,6 +38,9 @@ class LoopClosureConfig(BaseModel):
             mutually consistent closures (:mod:`~submap_slam.association.pcm`; ``nn`` mode).
         pcm_confidence: χ²₃ confidence of the pairwise cycle test.
         pcm_window: each new closure is compared with this many closures proposed before it.
+        max_chance: a landmark of a new submap is paired with a single older one, under the
+            relative-pose prior alone, only when the expected number of unrelated landmarks in its
+            gate (the candidates' landmark density times the gate's area) is below this.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -54,6 +57,7 @@ class LoopClosureConfig(BaseModel):
     pcm: bool = True
     pcm_confidence: float = Field(0.999, gt=0, lt=1)
     pcm_window: int = Field(30, ge=1)
+    max_chance: float = Field(0.05, gt=0, lt=1)
 
     @property
     def min_matched(self) -> int:
@@ -85,6 +89,11 @@ class SubmapConfig(BaseModel):
             other submaps (:mod:`~submap_slam.fusion.smoothing`); otherwise the path is the
             filtered local path composed with the optimised base. Needs ``covariances`` (its
             prior is the global joint marginal): ``smooth_paths`` without them is an error.
+        merge_confidence: when a submap is closed (unknown association), two of its landmarks
+            that no scan saw together, each compatible with no other, are merged into one when
+            their difference passes χ²₂ at this confidence (:meth:`.local.LocalMap._merge_duplicates`).
+            Wide, because a pair never seen together is rarely two objects, and filters run
+            overconfident (I-SLSJF 8240: the true duplicate pairs have a median d² of 22).
         loop_closure: association between submaps.
         relocalisation: noticing a kidnap and putting the map back together
             (:mod:`~submap_slam.estimators.submap.relocalisation`; unknown association only).
@@ -101,6 +110,7 @@ class SubmapConfig(BaseModel):
     final_batch: bool = True
     covariances: bool = True
     smooth_paths: bool = True
+    merge_confidence: float = Field(1 - 1e-6, gt=0, lt=1)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     relocalisation: RelocalisationConfig = Field(default_factory=RelocalisationConfig)
 

@@ -16,9 +16,10 @@ over the run. With known association, labels are the dataset's ids.
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.stats import chi2
 
 from ...fusion.smoothing import refine_submap
 from ...stream import Step
@@ -125,6 +126,7 @@ class LocalMap:
         """
         local = self.filter
         local.drop_provisional()
+        aliases = self._merge_duplicates()
         ekf = local.ekf
         labels = ekf.labels.copy() if self.known else ekf.labels + self._label_offset
         poses, covs = local.trajectory()
@@ -143,7 +145,52 @@ class LocalMap:
             self._label_offset += local.labels_issued
         recording = Recording(self._steps, self._detections)
         self._open(self.first_pose + self.steps)
-        return submap, recording
+        return replace(submap, aliases=aliases), recording
+
+    def _merge_duplicates(self) -> dict[int, int]:
+        """Merge the local landmarks that are one object; their aliases (run label → run label).
+
+        Nearest-neighbour association starts a second landmark for an object whenever a
+        detection misses the gate (a rate of 1 − confidence of the detections), and the next
+        detections may then feed either copy. Two landmarks ``a``, ``b`` are merged
+        (:meth:`~submap_slam.ekf.EKFSlam.merge`) when ``l_a − l_b`` is compatible with zero
+        under their joint covariance (χ²₂ at ``merge_confidence``), neither
+        is compatible so with a third, and no scan detected both (one scan does not see one
+        object twice). Unknown association with recorded detections only.
+        """
+        ekf = self.filter.ekf
+        n = ekf.num_landmarks
+        if self.known or n < 2 or not self.config.records_paths:
+            return {}
+        together = {(a, b) for _, _, labels in self._detections
+                    for a in labels.tolist() for b in labels.tolist() if a < b}
+        offset = self._label_offset
+        idx = 3 + 2 * np.arange(n)[:, None] + np.arange(2)  # (n, 2)
+        P = ekf.P
+        block = P[idx[:, None, :, None], idx[None, :, None, :]]  # (n, n, 2, 2): P_ab
+        S = block[np.arange(n), np.arange(n)][:, None] + block[np.arange(n), np.arange(n)][None, :]
+        S = S - block - np.swapaxes(block, 2, 3).swapaxes(0, 1)
+        xy = ekf.landmarks()
+        delta = xy[:, None] - xy[None, :]
+        S[np.arange(n), np.arange(n)] = np.eye(2)  # the diagonal is not a pair
+        d2 = np.einsum("abi,abi->ab", delta, np.linalg.solve(S, delta[..., None])[..., 0])
+        labels = ekf.labels + offset
+        co = np.array([[(min(la, lb), max(la, lb)) in together for lb in labels.tolist()] for la in labels.tolist()])
+        compatible = (d2 <= chi2.ppf(self.config.merge_confidence, 2)) & ~co
+        np.fill_diagonal(compatible, False)
+        local_labels = ekf.labels.copy()  # merging renumbers the slots
+        aliases: dict[int, int] = {}
+        for a, b in zip(*np.nonzero(np.triu(compatible))):
+            if compatible[a].sum() != 1 or compatible[b].sum() != 1:
+                continue  # ambiguous
+            keep, drop = int(local_labels[a]), int(local_labels[b])
+            ekf.merge(ekf.slot_of(keep), ekf.slot_of(drop))
+            aliases[drop + offset] = keep + offset
+        if aliases:
+            self.counts["local_merged"] += len(aliases)
+            self._detections = [(t, z, np.array([aliases.get(lb, lb) for lb in label.tolist()], dtype=np.int64))
+                                for t, z, label in self._detections]
+        return aliases
 
     def _refined(self, submap: Submap) -> Submap:
         """``submap`` with its state, covariance and path from the batch solve of its own data

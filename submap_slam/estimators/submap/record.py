@@ -9,7 +9,7 @@ independent given their bases — the reason their information can be summed glo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -96,6 +96,8 @@ class Submap:
         labels: ``(m,)`` landmark labels, unique over the whole run (dataset ids in known mode).
         poses: ``(k + 1, 3)`` local trajectory from the base (pose 0 is the origin) to the end.
         pose_covs: ``(k + 1, 3, 3)`` filtered covariances of those poses.
+        aliases: run label → run label, landmarks of the local filter found to be one object
+            when the submap was closed (the first merged into the second, not in ``labels``).
     """
 
     index: int
@@ -105,6 +107,7 @@ class Submap:
     labels: np.ndarray
     poses: np.ndarray
     pose_covs: np.ndarray
+    aliases: dict[int, int] = field(default_factory=dict)
 
     @property
     def end_pose(self) -> np.ndarray:

@@ -1,0 +1,93 @@
+"""Duplicated landmarks with unknown association: merging inside a local map, and matching small
+submaps through a window of their predecessors against a pool of older landmarks."""
+
+import numpy as np
+import pytest
+
+from submap_slam.datasets import ToolboxWorldConfig, load_dataset, simulate
+from submap_slam.ekf import EKFSlam
+from submap_slam.evaluation import evaluate
+from submap_slam.evaluation.association_scoring import association_scores
+from submap_slam.runner import run
+
+
+def _two_landmark_filter(a, A, b, B):
+    """A filter whose robot is exact and whose two landmarks are independent: means ``a``, ``b``
+    ``(2,)``, covariances ``A``, ``B`` ``(2, 2)``."""
+    ekf = EKFSlam(np.zeros(3), np.zeros((3, 3)), capacity=2)
+    ekf.num_landmarks = 2
+    ekf._labels[:2] = [10, 11]
+    ekf._slot_of_label = {10: 0, 11: 1}
+    ekf.x[3:5], ekf.x[5:7] = a, b
+    ekf.P[3:5, 3:5], ekf.P[5:7, 5:7] = A, B
+    return ekf
+
+
+def test_merging_two_independent_estimates_gives_their_information_weighted_fusion():
+    a, A = np.array([1.0, 2.0]), np.array([[0.04, 0.01], [0.01, 0.09]])
+    b, B = np.array([1.3, 1.8]), np.array([[0.16, 0.0], [0.0, 0.01]])
+    ekf = _two_landmark_filter(a, A, b, B)
+    d2 = ekf.merge(0, 1)
+    info = np.linalg.inv(A) + np.linalg.inv(B)
+    fused_cov = np.linalg.inv(info)
+    fused = fused_cov @ (np.linalg.solve(A, a) + np.linalg.solve(B, b))
+    assert ekf.num_landmarks == 1 and ekf.labels.tolist() == [10]
+    np.testing.assert_allclose(ekf.x[3:5], fused, atol=1e-12)
+    np.testing.assert_allclose(ekf.P[3:5, 3:5], fused_cov, atol=1e-12)
+    np.testing.assert_allclose(d2, (a - b) @ np.linalg.solve(A + B, a - b), rtol=1e-12)
+    np.testing.assert_allclose(ekf.P[:3, :3], 0.0, atol=1e-15)  # the exact robot is untouched
+
+
+def test_merging_keeps_the_correlation_with_the_robot():
+    """With a correlated robot the merge is the conditional Gaussian given ``l_a = l_b``."""
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(7, 7))
+    P = M @ M.T + 0.1 * np.eye(7)
+    x = rng.normal(size=7)
+    ekf = EKFSlam(np.zeros(3), np.zeros((3, 3)), capacity=2)
+    ekf.num_landmarks = 2
+    ekf._labels[:2] = [0, 1]
+    ekf._slot_of_label = {0: 0, 1: 1}
+    ekf.x[:] = x
+    ekf.P[:] = P
+    x[2] = ekf.x[2]
+    ekf.merge(0, 1)
+    H = np.zeros((2, 7))
+    H[:, 3:5], H[:, 5:7] = np.eye(2), -np.eye(2)
+    S = H @ P @ H.T
+    K = P @ H.T @ np.linalg.inv(S)
+    x_c = x - K @ (H @ x)
+    P_c = P - K @ S @ K.T
+    keep = [0, 1, 2, 3, 4]
+    np.testing.assert_allclose(ekf.x[:2], x_c[:2], atol=1e-10)
+    np.testing.assert_allclose(ekf.x[3:5], x_c[3:5], atol=1e-10)
+    np.testing.assert_allclose(ekf.P, P_c[np.ix_(keep, keep)], atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def small_submaps():
+    """The two-lap toolbox world cut into submaps of 4 m of travel (148 submaps, a few landmarks each)."""
+    world = simulate(ToolboxWorldConfig(loops=2), seed=3)
+    config = {"local": {"association": {"mode": "nn"}}, "closing": {"max_distance": 4.0}}
+    return world, run("submap", world, config)
+
+
+def test_small_submaps_keep_one_landmark_per_object(small_submaps):
+    world, result = small_submaps
+    scores = association_scores(result)
+    assert result.diagnostics["loop_accepted"] >= 5
+    assert scores.map_landmarks == scores.true_landmarks_seen
+    assert scores.merged_landmarks == 0
+    known = evaluate(run("submap", world, {"closing": {"max_distance": 4.0}}), world)
+    assert evaluate(result, world)["ate"] <= 1.25 * known["ate"]
+
+
+def test_islsjf_8240_without_ids_has_no_more_than_5_percent_duplicates(datasets_dir):
+    """I-SLSJF 8240 with the ids withheld: before the local merge and the pooled matching, 664
+    landmarks for 612 (55 of the 66 duplicates inside one submap, their pairs at a median d² of
+    22: the local filters are overconfident on this world)."""
+    world = load_dataset(f"islsjf:{datasets_dir / 'islsjf' / '8240_data_50_local_maps'}")
+    result = run("submap", world, {"local": {"association": {"mode": "nn"}}})
+    scores = association_scores(result)
+    assert scores.map_landmarks <= 1.05 * scores.true_landmarks_seen
+    assert scores.precision >= 0.999
