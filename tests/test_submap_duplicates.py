@@ -87,7 +87,8 @@ def test_islsjf_8240_without_ids_has_no_more_than_5_percent_duplicates(datasets_
     landmarks for 612 (55 of the 66 duplicates inside one submap, their pairs at a median d² of
     22: the local filters are overconfident on this world)."""
     world = load_dataset(f"islsjf:{datasets_dir / 'islsjf' / '8240_data_50_local_maps'}")
-    result = run("submap", world, {"local": {"association": {"mode": "nn"}}})
+    # relocalisation off: this is the test of association, not of the kidnap detector
+    result = run("submap", world, {"local": {"association": {"mode": "nn"}}, "relocalisation": {"enabled": False}})
     scores = association_scores(result)
     assert scores.map_landmarks <= 1.05 * scores.true_landmarks_seen
     assert scores.precision >= 0.999
