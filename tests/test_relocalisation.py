@@ -3,6 +3,7 @@ together with a loop closure found without a pose prior (submap_slam.estimators.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import gtsam
@@ -10,9 +11,14 @@ import numpy as np
 import pytest
 
 from submap_slam.datasets import ToolboxWorldConfig, load_dataset, simulate
+from submap_slam.estimators.submap.relocalisation import (
+    BREAK_SIGMAS,
+    RelocalisationConfig,
+    cusum_threshold,
+    scan_log_likelihood_ratio,
+)
 from submap_slam.evaluation import evaluate
 from submap_slam.fusion.graph import IncrementalGraph
-from submap_slam.estimators.submap.relocalisation import BREAK_SIGMAS
 from submap_slam.runner import run
 
 NN = {"local": {"association": {"mode": "nn"}}}
@@ -53,21 +59,78 @@ def test_without_relocalisation_the_kidnap_leaves_two_maps():
 
 
 @pytest.mark.parametrize(
-    "dataset",
+    "dataset, closing",
     [
-        lambda: _corridor(1, kidnap=False),
-        lambda: simulate(ToolboxWorldConfig(loops=2), seed=3),
-        lambda: load_dataset("sim:dense", 0, {"dt": 0.2, "observe_every": 2}),
-        lambda: load_dataset("sim:aliased", 0, {"dt": 0.2, "observe_every": 2}),
+        (lambda: _corridor(1, kidnap=False), {"max_landmarks": 12}),
+        (lambda: simulate(ToolboxWorldConfig(loops=2), seed=3), {"max_landmarks": 12}),
+        (lambda: load_dataset("sim:dense", 0, {"dt": 0.2, "observe_every": 2}), {"max_landmarks": 12}),
+        (lambda: load_dataset("sim:aliased", 0, {"dt": 0.2, "observe_every": 2}), {"max_landmarks": 12}),
+        (lambda: load_dataset("sim:corridor", 2, {"sensor": {"clutter_rate": 3.0, "p_detect": 0.7}}), {}),
+        (lambda: load_dataset("sim:toolbox", 4, {"sensor": {"p_detect": 0.6, "clutter_rate": 1.0,
+                                                            "field_of_view": math.pi}}), {}),
     ],
-    ids=["corridor", "toolbox", "dense", "aliased"],
+    ids=["corridor", "toolbox", "dense", "aliased", "corridor-clutter-pd0.7", "toolbox-halfview-pd0.6-clutter"],
 )
-def test_no_kidnap_is_seen_where_there_is_none(dataset):
+def test_no_kidnap_is_seen_where_there_is_none(dataset, closing):
+    """Worlds without a kidnap, with missed detections, clutter and a half field of view: the
+    statistic stays below its threshold (h = ln 10⁵) all the run."""
     data = dataset()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = run("submap", data, {**NN, "closing": {"max_landmarks": 12}})
-    assert result.diagnostics.get("kidnaps_detected", 0) == 0
+        result = run("submap", data, {**NN, "closing": closing})
+    d = result.diagnostics
+    assert d.get("kidnaps_detected", 0) == 0
+    assert d["kidnap_threshold"] == pytest.approx(math.log(1e5))
+    assert d["kidnap_statistic_max"] < d["kidnap_threshold"]
+
+
+def test_a_scan_log_likelihood_ratio_by_hand():
+    """Two landmarks: one seen (π = 0.9, q = 0.1), one missed (π = 0.5, q = 0.2)."""
+    seen = math.log(0.1 / (0.1 + 0.9 * (1 - 0.1)))  # log q − log(q + π(1 − q)) = log(0.1 / 0.91)
+    missed = -math.log(1 - 0.5)  # −log(1 − π)
+    total = seen + missed  # −1.5152
+    llr = scan_log_likelihood_ratio(np.array([True, False]), np.array([0.9, 0.5]), np.array([0.1, 0.2]), 0.05)
+    assert llr == pytest.approx(-math.log(0.05 + 0.95 * math.exp(-total)))
+    assert llr == pytest.approx(-1.4754, abs=1e-4)
+    # a scan that misses everything it should have seen adds at most −ln ε
+    everything = scan_log_likelihood_ratio(np.zeros(20, bool), np.full(20, 0.99), np.full(20, 0.01), 0.05)
+    assert -math.log(0.05) - 1e-3 < everything <= -math.log(0.05)
+    # nothing expected, nothing learnt
+    assert scan_log_likelihood_ratio(np.zeros(3, bool), np.zeros(3), np.zeros(3), 0.05) == pytest.approx(0.0)
+
+
+def test_the_threshold_bounds_the_false_alarms():
+    """h = ln(1 / rate); a CUSUM of the scan ratios with threshold h raises a false alarm within
+    T scans with probability at most T e^{−h} (each start is a test whose ratio is a martingale
+    under H0: Ville), and a lost robot is declared within a few scans."""
+    assert RelocalisationConfig(false_alarm_rate=1e-5).threshold == pytest.approx(math.log(1e5))
+    with pytest.raises(ValueError, match="false_alarm_rate"):
+        cusum_threshold(0.0)
+    pi, q, eps = np.array([0.9, 0.6, 0.3]), np.array([0.02, 0.05, 0.1]), 0.05
+    patterns = np.array([[(m >> i) & 1 for i in range(3)] for m in range(8)], dtype=bool)
+    llr = np.array([scan_log_likelihood_ratio(p, pi, q, eps) for p in patterns])
+
+    def probability(seen_p):  # of each pattern, landmarks independent
+        return np.prod(np.where(patterns, seen_p, 1 - seen_p), axis=1)
+
+    p1 = probability(q)
+    p0 = (1 - eps) * probability(q + pi * (1 - q)) + eps * p1  # H0: with probability ε a blind scan
+    rng = np.random.default_rng(0)
+    h, scans, chains = math.log(1000.0), 100, 4000
+
+    def alarms(p):
+        draws = llr[rng.choice(8, size=(chains, scans), p=p)]
+        S, fired, first = np.zeros(chains), np.zeros(chains, bool), np.full(chains, scans)
+        for k in range(scans):
+            S = np.maximum(0.0, S + draws[:, k])
+            new = (S > h) & ~fired
+            first[new], fired = k + 1, fired | new
+        return fired, first
+
+    fired, _ = alarms(p0)
+    assert fired.mean() <= scans * math.exp(-h)  # ≤ 0.1
+    fired, first = alarms(p1)
+    assert fired.all() and np.median(first) <= 4  # at most −ln ε = 3.0 a scan: h = 6.9 takes 3
 
 
 def test_with_landmark_ids_nothing_is_watched():

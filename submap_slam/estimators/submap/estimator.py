@@ -82,7 +82,7 @@ class SubmapEstimator(Estimator):
         if lost is not None:
             lost.before(self.local.filter)
         local_labels = self.local.process(step)
-        kidnapped = lost is not None and lost.after(self.local.filter, local_labels, len(step.observations), self.local.steps - 1)
+        kidnapped = lost is not None and lost.after(self.local.filter, local_labels, step.observations.z, self.local.steps - 1)
         labels = self.local.run_labels(local_labels)
         if kidnapped:
             # what the local map learnt since the streak of unmatched scans began is from the new place
@@ -90,7 +90,7 @@ class SubmapEstimator(Estimator):
             self.counts["kidnaps_detected"] += 1
             lost.reset()
             self._close(broken=True)
-        elif self.local.should_close() and not (lost is not None and lost.suspicious):  # at most lost_scans scans late
+        elif self.local.should_close() and not (lost is not None and lost.suspicious):  # late while the CUSUM is above 0
             self._close(broken=False)
         return labels
 
@@ -194,6 +194,8 @@ class SubmapEstimator(Estimator):
         d = super().diagnostics()
         d.update({k: int(v) for k, v in self.counts.items()})
         d["submaps"] = len(self.submaps)
+        if self._lost is not None:  # the kidnap test's largest statistic and its threshold
+            d["kidnap_statistic_max"], d["kidnap_threshold"] = self._lost.max_statistic, self._lost.threshold
         d["clique_sizes"] = np.array(self.matching.clique_sizes, dtype=np.int64)
         d.update({f"time_{k}": v for k, v in self.timing.items()})
         d["warnings"] = "; ".join(self.fusion.warnings)
