@@ -188,6 +188,12 @@ def _warning_lines(caught, folder: Path) -> list[str]:
     return out
 
 
+def _warning_list(value: Any) -> list[str]:
+    """An estimator's ``warnings`` diagnostic (one string, or a list of them) as a list, at most 10."""
+    items = [value] if isinstance(value, str) else list(value or [])
+    return [str(w) for w in items if str(w)][:10]
+
+
 def measure(spec: dict[str, Any]) -> dict[str, Any]:
     """Load, run and score one (dataset, method); the poses go to ``spec["poses_out"]`` (``.npy``).
 
@@ -235,7 +241,7 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
         row.update({k: scores[k] for k in ("ate", "ate_reference", "ate_reference_median", "landmarks", "total_time",
                                            "step_median", "step_max")})
         row.update(finalize_time=result.finalize_time, peak_rss_mb=peak_rss_mb(),
-                   estimator_warnings=[str(w) for w in (d.get("warnings") or [])][:10])
+                   estimator_warnings=_warning_list(d.get("warnings")))
         if np.any(result.observation_ids != UNKNOWN_ID):
             a = association_scores(result)
             seen = a.true_landmarks_seen
