@@ -177,8 +177,8 @@ def test_compare_tables_agree_with_the_results_file_and_a_rerun_resumes(scripts,
 # --------------------------------------------------------------------------- every script: --help, imports
 
 
-def test_there_are_the_six_benchmark_scripts():
-    assert SCRIPTS == ["association", "compare", "consistency", "datasets", "ekf_scaling", "scaling"]
+def test_there_are_the_seven_benchmark_scripts():
+    assert SCRIPTS == ["association", "compare", "consistency", "datasets", "ekf_scaling", "generalisation", "scaling"]
 
 
 @pytest.mark.parametrize("name", SCRIPTS)

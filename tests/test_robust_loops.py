@@ -9,34 +9,31 @@ from submap_slam.evaluation import evaluate
 from submap_slam.runner import run
 from submap_slam.estimators.submap.matching import SubmapMatcher
 
-CCDA = {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 12},
-        "loop_closure": {"max_chance": 1e-12}}
-"""Every closure through the joint matcher (and PCM): the gated pass under a tight prior, which
-PCM does not see, is switched off by a chance bound no gate meets."""
+CCDA = {"local": {"association": {"mode": "nn"}}, "closing": {"max_landmarks": 12}}
 ALIAS_SHIFT = np.array([6.0, -4.0, 0.15])  # a look-alike place 7 m away, turned by 9°
 
 
-def _inject_aliases(monkeypatch, every: int = 2) -> list[int]:
+def _inject_aliases(monkeypatch, every: int = 3) -> list[int]:
     """Every ``every``-th match (after the first two) is replaced by an aliased one: its
-    transform moved by :data:`ALIAS_SHIFT` and each landmark of map B (the new submap's window)
-    paired with map A's (the older landmarks') nearest to where that transform puts it (a wrong,
-    self-consistent association, as two look-alike places give)."""
+    transform moved by :data:`ALIAS_SHIFT` and each landmark of the new submap paired with the
+    old submap's landmark nearest to where that transform puts it (a wrong, self-consistent
+    association, as two look-alike places give)."""
     from submap_slam.geometry import compose, transform_points
 
     match = SubmapMatcher.match
     injected: list[int] = []
     count = [0]
 
-    def aliased(self, points_a, covs_a, points_b, covs_b, prior, prior_cov):
-        result, info = match(self, points_a, covs_a, points_b, covs_b, prior, prior_cov)
+    def aliased(self, old, new, prior, prior_cov):
+        result, info = match(self, old, new, prior, prior_cov)
         if result is None:
             return result, info
         count[0] += 1
         if count[0] <= 2 or count[0] % every:
             return result, info
         transform = compose(result.transform, ALIAS_SHIFT)
-        moved = transform_points(transform, points_b)
-        nearest = np.argmin(np.hypot(*(points_a[None] - moved[:, None]).transpose(2, 0, 1)), axis=1)
+        moved = transform_points(transform, new.landmarks)
+        nearest = np.argmin(np.hypot(*(old.landmarks[None] - moved[:, None]).transpose(2, 0, 1)), axis=1)
         _, first = np.unique(nearest, return_index=True)
         pairs = np.column_stack([nearest[first], first])
         injected.append(count[0])
@@ -53,11 +50,11 @@ def test_pcm_rejects_injected_wrong_closures_and_the_map_stays_accurate(two_loop
     protected = run("submap", two_loops, {**CCDA, "fusion": fusion})
     rejected = protected.diagnostics.get("loop_rejected: inconsistent with other closures (PCM)", 0)
     assert len(injected) >= 4 and rejected >= len(injected)
-    assert protected.diagnostics["loop_accepted"] >= 4  # the correct closures still go in (one per closing at most)
+    assert protected.diagnostics["loop_accepted"] >= 8  # the correct closures still go in
     assert evaluate(protected, two_loops)["ate"] <= 1.25 * clean["ate"]
 
 
 def test_without_pcm_the_same_wrong_closures_bend_the_map(two_loops, batch_optimum, monkeypatch):
     _inject_aliases(monkeypatch)
-    unprotected = run("submap", two_loops, {**CCDA, "loop_closure": {**CCDA["loop_closure"], "pcm": False}})
+    unprotected = run("submap", two_loops, {**CCDA, "loop_closure": {"pcm": False}})
     assert evaluate(unprotected, two_loops)["ate"] > 3.0 * batch_optimum["ate"]

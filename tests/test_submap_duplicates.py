@@ -1,5 +1,5 @@
-"""Duplicated landmarks with unknown association: merging inside a local map, and matching small
-submaps through a window of their predecessors against a pool of older landmarks."""
+"""Duplicated landmarks with unknown association: two landmarks of one local map that are one
+object are merged when the submap closes."""
 
 import numpy as np
 import pytest
@@ -83,9 +83,9 @@ def test_small_submaps_keep_one_landmark_per_object(small_submaps):
 
 
 def test_islsjf_8240_without_ids_has_no_more_than_5_percent_duplicates(datasets_dir):
-    """I-SLSJF 8240 with the ids withheld: before the local merge and the pooled matching, 664
-    landmarks for 612 (55 of the 66 duplicates inside one submap, their pairs at a median d² of
-    22: the local filters are overconfident on this world)."""
+    """I-SLSJF 8240 with the ids withheld: before the local merge, 664 landmarks for 612 (55 of
+    the 66 duplicates inside one submap, their pairs at a median d² of 22: the local filters are
+    overconfident on this world); with it 639 (measured)."""
     world = load_dataset(f"islsjf:{datasets_dir / 'islsjf' / '8240_data_50_local_maps'}")
     # relocalisation off: this is the test of association, not of the kidnap detector
     result = run("submap", world, {"local": {"association": {"mode": "nn"}}, "relocalisation": {"enabled": False}})

@@ -38,9 +38,6 @@ class LoopClosureConfig(BaseModel):
             mutually consistent closures (:mod:`~submap_slam.association.pcm`; ``nn`` mode).
         pcm_confidence: χ²₃ confidence of the pairwise cycle test.
         pcm_window: each new closure is compared with this many closures proposed before it.
-        max_chance: a landmark of a new submap is paired with a single older one, under the
-            relative-pose prior alone, only when the expected number of unrelated landmarks in its
-            gate (the candidates' landmark density times the gate's area) is below this.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -57,7 +54,6 @@ class LoopClosureConfig(BaseModel):
     pcm: bool = True
     pcm_confidence: float = Field(0.999, gt=0, lt=1)
     pcm_window: int = Field(30, ge=1)
-    max_chance: float = Field(0.05, gt=0, lt=1)
 
     @property
     def min_matched(self) -> int:

@@ -20,10 +20,8 @@ is matched without a prior, and a closure found so moves the unanchored piece of
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
@@ -34,8 +32,7 @@ from ...association.ccda import fit_se2, match_maps
 from ...association.jcbb import jcbb_match_maps
 from ...association.pcm import LoopClosureHypothesis, PairwiseConsistency, SubmapChain
 from ...fusion.strategies import FusionStrategy
-from ...geometry import (compose, compose_jacobians, inverse, inverse_jacobian, point_transform_jacobians, rotation,
-                         transform_points)
+from ...geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points
 from .config import SubmapConfig
 from .record import Submap
 from .relocalisation import UnanchoredPieces
@@ -58,7 +55,6 @@ class SubmapMatcher:
     def __init__(self, config: SubmapConfig, known: bool, fusion: FusionStrategy, pieces: UnanchoredPieces, counts: Counter):
         self.lc = config.loop_closure
         self.no_prior_sigma = config.relocalisation.no_prior_sigma
-        self.max_heading_sigma = config.closing.max_heading_sigma or math.inf
         self.known = known
         self.fusion = fusion
         self.pieces = pieces
@@ -115,7 +111,7 @@ class SubmapMatcher:
         self.next_global += int(np.count_nonzero(fresh))
         for label, g in zip(submap.labels.tolist(), gids.tolist()):
             self.global_of[label] = g
-        for alias, label in submap.aliases.items():
+        for alias, label in submap.aliases.items():  # landmarks merged inside the submap
             self.global_of[alias] = self.global_of[label]
         return gids
 
@@ -197,20 +193,18 @@ class SubmapMatcher:
         return self.loop_edges()
 
     # ----------------------------------------------------------------- loop closures
-    def _candidates(self, submap: Submap, submaps: Sequence[Submap], window: _Window,
-                    first_excluded: int) -> list[tuple[int, np.ndarray]]:
-        """Older submaps (before ``first_excluded``, the window's first) whose landmark footprints
-        may overlap the window's, each with the covariance ``(3, 3)`` of the new base in its frame."""
+    def _candidates(self, submap: Submap, submaps: Sequence[Submap]) -> list[tuple[int, np.ndarray]]:
+        """Older submaps (not the previous one) whose footprints may overlap the new one's, each
+        with the covariance ``(3, 3)`` of the new base in its frame."""
         j = submap.index
-        if first_excluded < 1 or len(window.xy) == 0:
+        if j < 2 or len(submap.labels) < self.lc.min_matched:
             return []
         priors = self.relative_priors(j)
-        centre_j = window.xy.mean(axis=0)
-        radius_j = float(np.max(np.hypot(*(window.xy - centre_j).T)))
+        centre_j, radius_j = self._footprints[j]
         out = []
-        for i in range(first_excluded):
+        for i in range(j - 1):
             centre_i, radius_i = self._footprints[i]
-            if len(submaps[i].labels) == 0 or i not in priors:
+            if len(submaps[i].labels) < self.lc.min_matched:
                 continue
             mean, cov = priors[i]  # pose of B_i in B_j's frame
             J_a, _ = compose_jacobians(mean, np.array([*centre_i, 0.0]))
@@ -223,195 +217,48 @@ class SubmapMatcher:
         return out
 
     def _match_loops(self, submap: Submap, submaps: Sequence[Submap], gids: np.ndarray) -> None:
-        """Pair the new submap's landmarks with those of every candidate older submap at once.
-
-        The candidates' landmarks are pooled in the world frame at the current estimate (one copy
-        per global landmark: :meth:`_pool`); the new base's prior is its estimate with the
-        covariance of the tightest candidate's relative pose. Two passes:
-
-        1. *gated*: a pairing whose Mahalanobis distance (pool, new landmark and prior
-           covariances) passes ``consecutive_confidence``, unique both ways, and unlikely by
-           chance (the pool's landmark density times the gate's area below ``max_chance``);
-        2. *joint*: if fewer than the matcher's minimum were paired so, the configured matcher
-           (CCDA/JCBB; CCDA without a prior when the prior's σ exceeds ``no_prior_sigma``) on
-           the pool, its closure checked by PCM.
-
-        At least ``min_shared`` pairings make a loop-closure edge (:meth:`_closure_edges`) in the
-        submap graph and the fusion.
-        """
         j = submap.index
-        window = self._window(submap, submaps, gids)
-        candidates = self._candidates(submap, submaps, window, first_excluded=window.first)
-        if not candidates:
-            return
-        self.counts["loop_candidates"] += len(candidates)
-        pool = self._pool(candidates, submaps, exclude=set(window.gids[window.gids >= 0].tolist()))
         base_j = self.fusion.base(j)
-        ref, ref_cov = min(candidates, key=lambda c: float(np.trace(c[1][:2, :2])))
-        prior_cov = _rotate_pose_cov(self.fusion.base(ref)[2], ref_cov)  # B_j's covariance, world frame
-        pairs = self._gated_pairs(pool, window, base_j, prior_cov)
-        self.counts["loop_gated_pairs"] += len(pairs)
-        if len(pairs) < self.lc.min_matched and len(window.xy) >= self.lc.min_matched:
-            blind = np.sqrt(np.linalg.eigvalsh(prior_cov[:2, :2])[-1]) > self.no_prior_sigma
-            joint = self._joint_pairs(pool, window, j, base_j, prior_cov, blind)
-            if joint is not None:
-                pairs = joint
-        if not pairs:
-            return
-        used = {self.canonical(g) for g in gids[gids >= 0].tolist()}
-        for a, w in pairs:
-            g = int(pool.gids[a])
-            b = int(window.row[w])
-            if b < 0:  # a landmark of an older submap of the window: the same object as g
-                if self.canonical(int(window.gids[w])) != g:
-                    self._merge(self.canonical(int(window.gids[w])), g)
-            elif gids[b] < 0 and g not in used:
-                gids[b] = g
-                used.add(g)
-            elif gids[b] >= 0 and self.canonical(gids[b]) != g:
-                self._merge(self.canonical(gids[b]), g)
-        self._closure_edges(pool, window, pairs, j, submaps)
-
-    def _window(self, submap: Submap, submaps: Sequence[Submap], gids: np.ndarray) -> _Window:
-        """The new submap's landmarks and those of the submaps just before it, in its base frame.
-
-        A submap of a few landmarks cannot be matched on its own (the matchers need
-        ``min_matched`` pairings): the window adds the previous submaps, composed back along
-        their end poses, as long as the composed heading σ stays within the closing policy's
-        ``max_heading_sigma`` (so the window is as rigid as one submap), they are not across a
-        kidnap, and the window holds fewer than ``3 × min_matched`` landmarks. One copy per
-        global id (the newest).
-        """
-        j = submap.index
-        xy, covs = [submap.landmarks], [submap.landmark_covs]
-        rows, ids = [np.arange(len(submap.labels))], [np.where(gids >= 0, gids, -1)]
-        seen = {self.canonical(g) for g in gids[gids >= 0].tolist()}
-        T, T_cov = np.zeros(3), np.zeros((3, 3))  # base k in base j's frame
-        first = j
-        k = j - 1
-        while k >= 0 and k not in self.pieces.broken and sum(len(x) for x in xy) < 3 * self.lc.min_matched:
-            prev = submaps[k]
-            J = inverse_jacobian(prev.end_pose)
-            step, step_cov = inverse(prev.end_pose), J @ prev.end_cov @ J.T  # B_k in B_{k+1}'s frame
-            J_a, J_b = compose_jacobians(T, step)
-            T, T_cov = compose(T, step), J_a @ T_cov @ J_a.T + J_b @ step_cov @ J_b.T
-            if np.sqrt(T_cov[2, 2]) > self.max_heading_sigma:
-                break
-            first = k
-            keep = [r for r, lb in enumerate(prev.labels.tolist()) if self.canonical(self.global_of[int(lb)]) not in seen]
-            if keep:
-                keep = np.array(keep)
-                R = rotation(float(T[2]))
-                J_T = point_transform_jacobians(float(T[2]), prev.landmarks[keep])
-                xy.append(transform_points(T, prev.landmarks[keep]))
-                covs.append(R @ prev.landmark_covs[keep] @ R.T + J_T @ T_cov @ np.swapaxes(J_T, 1, 2))
-                rows.append(np.full(len(keep), -1))
-                g_keep = [self.canonical(self.global_of[int(prev.labels[r])]) for r in keep.tolist()]
-                ids.append(np.array(g_keep, dtype=np.int64))
-                seen.update(g_keep)
-            k -= 1
-        return _Window(np.concatenate(xy).reshape(-1, 2), np.concatenate(covs).reshape(-1, 2, 2),
-                       np.concatenate(rows).astype(np.int64), np.concatenate(ids).astype(np.int64), first)
-
-    def _pool(self, candidates, submaps: Sequence[Submap], exclude: set[int]) -> _Pool:
-        """The candidates' landmarks in the world frame at the current base estimates, one copy
-        per canonical global id (the one with the smallest covariance), those in ``exclude`` left out."""
-        best: dict[int, tuple[float, np.ndarray, np.ndarray, int, int]] = {}
-        for i, _ in candidates:
+        used = set(gids[gids >= 0].tolist())
+        for i, prior_cov in self._candidates(submap, submaps):
+            self.counts["loop_candidates"] += 1
             old = submaps[i]
-            base = self.fusion.base(i)
-            R = rotation(float(base[2]))
-            world = transform_points(base, old.landmarks)
-            for row, label in enumerate(old.labels.tolist()):
-                g = self.canonical(self.global_of[int(label)])
-                if g in exclude:
-                    continue
-                cov = R @ old.landmark_covs[row] @ R.T
-                size = float(np.trace(cov))
-                if g not in best or size < best[g][0]:
-                    best[g] = (size, world[row], cov, i, row)
-        rows = list(best.values())
-        return _Pool(np.array(list(best), dtype=np.int64), np.array([r[1] for r in rows]).reshape(-1, 2),
-                     np.array([r[2] for r in rows]).reshape(-1, 2, 2), np.array([r[3] for r in rows], dtype=np.int64),
-                     np.array([r[4] for r in rows], dtype=np.int64))
+            prior = compose(inverse(self.fusion.base(i)), base_j)
+            blind = np.sqrt(np.linalg.eigvalsh(prior_cov[:2, :2])[-1]) > self.no_prior_sigma
+            match, info = self.match(old, submap, None if blind else prior, prior_cov)
+            if match is None:
+                self.counts["loop_rejected"] += 1
+                self.counts[f"loop_rejected: {info.get('reason', 'unknown')}"] += 1
+                continue
+            hypothesis = LoopClosureHypothesis(i, j, match.transform, match.covariance)
+            if self.lc.pcm and not self.consistency.propose(self.chain, hypothesis):
+                self.counts["loop_rejected"] += 1
+                self.counts["loop_rejected: inconsistent with other closures (PCM)"] += 1
+                continue
+            self.counts["loop_accepted"] += 1
+            if blind:
+                if self.pieces.place(i, j, match.transform, self.fusion, self.next_global):
+                    self.counts["relocalisations"] += 1
+                base_j = self.fusion.base(j)
+            self.clique_sizes.append(match.clique_size)
+            self.graph.add_edge(i, j, rel=match.transform, cov=match.covariance, kind="loop")
+            self.fusion.add_loop_closure(i, j, match.transform, match.covariance)
+            for a, b in match.pairs.tolist():
+                g = self.canonical(self._gid(old, a))
+                if gids[b] < 0 and g not in used:
+                    gids[b] = g
+                    used.add(g)
+                elif gids[b] >= 0 and self.canonical(gids[b]) != g:
+                    self._merge(self.canonical(gids[b]), g)
 
-    def _gated_pairs(self, pool: _Pool, window: _Window, base_j: np.ndarray, prior_cov: np.ndarray) -> list[tuple[int, int]]:
-        """Pairs ``(row of the pool, row of the window)`` of the gated pass of :meth:`_match_loops`."""
-        if len(pool.gids) == 0 or len(window.xy) == 0:
-            return []
-        predicted = transform_points(base_j, window.xy)  # (m, 2) world
-        R = rotation(float(base_j[2]))
-        J_B = point_transform_jacobians(float(base_j[2]), window.xy)  # (m, 2, 3)
-        new_covs = R @ window.covs @ R.T + J_B @ prior_cov @ np.swapaxes(J_B, 1, 2)
-        delta = pool.xy[:, None, :] - predicted[None, :, :]  # (P, m, 2)
-        S = pool.covs[:, None] + new_covs[None, :]
-        d2 = np.einsum("pmi,pmi->pm", delta, np.linalg.solve(S, delta[..., None])[..., 0])
-        gate = chi2.ppf(self.lc.consecutive_confidence, 2)
-        inside = d2 <= gate
-        area = _footprint_area(pool.xy)
-        out = []
-        for a, b in zip(*np.nonzero(inside)):
-            if inside[a].sum() != 1 or inside[:, b].sum() != 1:
-                continue  # ambiguous
-            gate_area = np.pi * gate * np.sqrt(np.linalg.det(S[a, b]))
-            if len(pool.gids) * gate_area / area > self.lc.max_chance:
-                continue  # an unrelated landmark would fall in this gate too often
-            out.append((int(a), int(b)))
-        return out
+    def match(self, old: Submap, new: Submap, prior: np.ndarray | None, prior_cov: np.ndarray):
+        """The configured matcher on two submaps' landmarks: ``(MapMatch or None, info)``.
 
-    def _joint_pairs(self, pool: _Pool, window: _Window, j: int, base_j: np.ndarray, prior_cov: np.ndarray,
-                     blind: bool) -> list[tuple[int, int]] | None:
-        """Pairs of the joint pass of :meth:`_match_loops` (``None``: rejected)."""
-        if len(pool.gids) < self.lc.min_matched:
-            return None
-        match, info = self.match(pool.xy, pool.covs, window.xy, window.covs, None if blind else base_j, prior_cov)
-        if match is None:
-            self.counts["loop_rejected"] += 1
-            self.counts[f"loop_rejected: {info.get('reason', 'unknown')}"] += 1
-            return None
-        pairs = [(int(a), int(b)) for a, b in match.pairs.tolist()]
-        i = int(Counter(pool.owner[a] for a, _ in pairs).most_common(1)[0][0])
-        base_i = self.fusion.base(i)
-        transform = compose(inverse(base_i), match.transform)
-        hypothesis = LoopClosureHypothesis(i, j, transform, _rotate_pose_cov(-base_i[2], match.covariance))
-        if self.lc.pcm and not self.consistency.propose(self.chain, hypothesis):
-            self.counts["loop_rejected"] += 1
-            self.counts["loop_rejected: inconsistent with other closures (PCM)"] += 1
-            return None
-        self.clique_sizes.append(match.clique_size)
-        if blind and self.pieces.place(i, j, transform, self.fusion, self.next_global):
-            self.counts["relocalisations"] += 1
-        return pairs
-
-    def _closure_edges(self, pool: _Pool, window: _Window, pairs, j: int, submaps: Sequence[Submap]) -> None:
-        """One loop-closure edge ``(i, j)`` for ``pairs`` (at least ``min_shared`` of them), ``i``
-        the submap most of the paired pool landmarks come from: base ``j``'s pose fitted to the
-        pairs in the world frame (pool at the current estimate, window in base ``j``'s frame),
-        expressed in base ``i``'s frame."""
-        if len(pairs) < self.lc.min_shared:
-            return
-        a, w = np.array(pairs).T
-        fit = fit_se2(pool.xy[a], pool.covs[a], window.xy[w], window.covs[w])
-        if fit is None:
-            return
-        world, world_cov, _, _ = fit
-        i = int(Counter(pool.owner[a].tolist()).most_common(1)[0][0])
-        base_i = self.fusion.base(i)
-        transform, cov = compose(inverse(base_i), world), _rotate_pose_cov(-base_i[2], world_cov)
-        self.counts["loop_accepted"] += 1
-        self.graph.add_edge(i, j, rel=transform, cov=cov, kind="loop")
-        self.fusion.add_loop_closure(i, j, transform, cov)
-
-    def match(self, points_a: np.ndarray, covs_a: np.ndarray, points_b: np.ndarray, covs_b: np.ndarray,
-              prior: np.ndarray | None, prior_cov: np.ndarray):
-        """The configured matcher on two landmark maps: ``(MapMatch or None, info)``.
-
-        Map A: ``points_a`` ``(Na, 2)`` with covariances ``(Na, 2, 2)``; map B likewise in its own
-        frame. ``prior``: ``(3,)`` B's frame in A's, with covariance ``prior_cov`` ``(3, 3)``;
-        ``None``: unknown, CCDA without a prior whatever the matcher.
+        ``prior``: ``(3,)`` ``new``'s base in ``old``'s frame, with covariance ``prior_cov``
+        ``(3, 3)``; ``None``: unknown, CCDA without a prior whatever the matcher.
         """
         lc = self.lc
-        args = (points_a, covs_a, points_b, covs_b)
+        args = (old.landmarks, old.landmark_covs, new.landmarks, new.landmark_covs)
         if prior is None:
             return match_maps(*args, lc.ccda)
         if lc.matcher == "jcbb":
@@ -444,41 +291,6 @@ class SubmapMatcher:
             self.counts["loop_accepted"] += 1
             self.graph.add_edge(i, j, rel=transform, cov=cov, kind="loop")
             self.fusion.add_loop_closure(i, j, transform, cov)
-
-
-@dataclass(frozen=True)
-class _Pool:
-    """The landmarks of the loop-closure candidates, one per global id, in the world frame."""
-
-    gids: np.ndarray  # (P,) canonical global ids
-    xy: np.ndarray  # (P, 2) m, world frame at the current base estimates
-    covs: np.ndarray  # (P, 2, 2) m², their local covariances rotated into the world frame
-    owner: np.ndarray  # (P,) the submap the copy comes from
-    row: np.ndarray  # (P,) its row in that submap
-
-
-@dataclass(frozen=True)
-class _Window:
-    """The new submap's landmarks and its predecessors', in the new base frame (:meth:`SubmapMatcher._window`)."""
-
-    xy: np.ndarray  # (n, 2) m
-    covs: np.ndarray  # (n, 2, 2) m²
-    row: np.ndarray  # (n,) row in the new submap, -1 for an older submap's landmark
-    gids: np.ndarray  # (n,) canonical global id, -1 where none yet
-    first: int  # the oldest submap in the window
-
-
-def _rotate_pose_cov(theta: float, cov: np.ndarray) -> np.ndarray:
-    """``(3, 3)`` covariance of a pose whose translation is rotated by ``theta`` (rad) into another frame."""
-    Rot = np.eye(3)
-    Rot[:2, :2] = rotation(float(theta))
-    return Rot @ cov @ Rot.T
-
-
-def _footprint_area(points: np.ndarray) -> float:
-    """m², area of the axis-aligned box around ``points`` ``(P, 2)``, at least 1 m² a point."""
-    span = points.max(axis=0) - points.min(axis=0) if len(points) else np.zeros(2)
-    return max(float(span[0] * span[1]), float(len(points)))
 
 
 def _gated_assignment(points_a, covs_a, points_b, covs_b, gate: float) -> list[tuple[int, int]]:
