@@ -274,14 +274,7 @@ def draw_victoria_park(path: Path, dataset, result, scores: dict[str, float]) ->
 def run_method(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
     """:func:`measure` in a fresh interpreter, killed after ``timeout`` seconds."""
     child = run_child(__file__, spec, timeout, label=f"{spec['method']} on {spec['spec']}")
-    if child.timed_out:
-        row = {"status": f"killed after {timeout:.0f} s (time limit)"}
-    elif child.returncode:
-        lines = [ln for ln in child.stderr.splitlines() if ln.strip()]
-        row = {"status": f"crashed (exit {child.returncode}): {lines[-1][:200] if lines else 'no message'}",
-               "stderr_tail": "\n".join(lines[-30:])}
-    else:
-        row = child.row
+    row = child.outcome_row(timeout)
     row["child_wall_s"] = child.wall_s
     return row
 

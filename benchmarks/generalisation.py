@@ -316,14 +316,7 @@ def jobs(real: list[Real], seeds: list[int], quick: bool, max_steps: int, max_la
 def run_job(job: Job, timeout: float) -> dict[str, Any]:
     """:func:`measure` in a fresh interpreter, killed after ``timeout`` seconds (a row either way)."""
     child = run_child(__file__, job.spec, timeout, label=f"{job.label} on {job.dataset}")
-    if child.timed_out:
-        row = {"status": f"killed after {timeout:.0f} s (time limit)"}
-    elif child.returncode:
-        lines = [ln for ln in child.stderr.splitlines() if ln.strip()]
-        row = {"status": f"crashed (exit {child.returncode}): {lines[-1][:200] if lines else 'no message'}",
-               "stderr_tail": "\n".join(lines[-30:])}
-    else:
-        row = child.row
+    row = child.outcome_row(timeout)
     row.update(dataset=job.dataset, kind=job.kind, method=job.label, child_wall_s=child.wall_s)
     return row
 

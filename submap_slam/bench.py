@@ -109,6 +109,17 @@ class ChildRun:
     progress: dict[str, Any] | None
     wall_s: float
 
+    def outcome_row(self, timeout: float) -> dict[str, Any]:
+        """The child's row, or a row whose ``status`` says how it ended (killed at ``timeout`` s,
+        or crashed: its exit code, the last line of its stderr, and ``stderr_tail``, the last 30)."""
+        if self.timed_out:
+            return {"status": f"killed after {timeout:.0f} s (time limit)"}
+        if self.returncode:
+            lines = [ln for ln in self.stderr.splitlines() if ln.strip()]
+            return {"status": f"crashed (exit {self.returncode}): {lines[-1][:200] if lines else 'no message'}",
+                    "stderr_tail": "\n".join(lines[-30:])}
+        return self.row
+
 
 def run_child(script: str | os.PathLike, spec: dict[str, Any], timeout: float, *, progress: bool = False,
               label: str = "", heartbeat_s: float = HEARTBEAT_S) -> ChildRun:

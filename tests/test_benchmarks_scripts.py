@@ -252,6 +252,7 @@ def child_script(tmp_path):
 def test_run_child_returns_the_row_of_the_measurement(child_script):
     child = bench.run_child(child_script, {"mode": "ok", "x": 21}, timeout=60)
     assert child.row == {"double": 42, "undefined": None}  # strict JSON: NaN written as null
+    assert child.outcome_row(60) is child.row
     assert (child.returncode, child.timed_out, child.progress) == (0, False, None)
     assert child.wall_s > 0
 
@@ -260,6 +261,7 @@ def test_run_child_kills_at_the_timeout_and_keeps_the_progress(child_script, cap
     child = bench.run_child(child_script, {"mode": "sleep", "seconds": 60}, timeout=4, progress=True,
                             label="sleeper", heartbeat_s=1.0)
     assert child.timed_out and child.returncode is None and child.row is None
+    assert child.outcome_row(4) == {"status": "killed after 4 s (time limit)"}
     assert child.progress == {"phase": "steps", "steps_done": 3, "steps_total": 10}
     assert 4 <= child.wall_s < 30
     beats = [line for line in capsys.readouterr().out.splitlines() if line.startswith("    … sleeper: ")]
@@ -270,6 +272,8 @@ def test_run_child_reports_a_crash_with_its_stderr(child_script):
     child = bench.run_child(child_script, {"mode": "crash"}, timeout=60)
     assert (child.returncode, child.timed_out, child.row) == (3, False, None)
     assert "boom" in child.stderr
+    row = child.outcome_row(60)
+    assert row["status"].startswith("crashed (exit 3): ") and "boom" in row["stderr_tail"]
 
 
 def _square_or_die(x: int) -> int:
