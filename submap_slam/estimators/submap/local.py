@@ -162,22 +162,21 @@ class LocalMap:
         n = ekf.num_landmarks
         if self.known or n < 2 or not self.config.records_paths:
             return {}
-        together = {(a, b) for _, _, labels in self._detections
-                    for a in labels.tolist() for b in labels.tolist() if a < b}
         offset = self._label_offset
-        idx = 3 + 2 * np.arange(n)[:, None] + np.arange(2)  # (n, 2)
-        P = ekf.P
-        block = P[idx[:, None, :, None], idx[None, :, None, :]]  # (n, n, 2, 2): P_ab
-        S = block[np.arange(n), np.arange(n)][:, None] + block[np.arange(n), np.arange(n)][None, :]
-        S = S - block - np.swapaxes(block, 2, 3).swapaxes(0, 1)
+        slot_of_run = {label + offset: slot for slot, label in enumerate(ekf.labels.tolist())}
+        together = np.eye(n, dtype=bool)  # [a, b]: one scan detected both (a landmark and itself)
+        for _, _, labels in self._detections:
+            slots = [slot_of_run[lb] for lb in labels.tolist() if lb in slot_of_run]
+            together[np.ix_(slots, slots)] = True
+        idx = 3 + 2 * np.arange(n)[:, None] + np.arange(2)  # (n, 2) state indices
+        block = ekf.P[idx[:, None, :, None], idx[None, :, None, :]]  # (n, n, 2, 2): P_ab
+        own = block[np.arange(n), np.arange(n)]  # (n, 2, 2): P_aa
+        S = own[:, None] + own[None, :] - block - np.swapaxes(block, 2, 3)  # cov of l_a − l_b
+        S[np.arange(n), np.arange(n)] = np.eye(2)  # the diagonal is not a pair
         xy = ekf.landmarks()
         delta = xy[:, None] - xy[None, :]
-        S[np.arange(n), np.arange(n)] = np.eye(2)  # the diagonal is not a pair
         d2 = np.einsum("abi,abi->ab", delta, np.linalg.solve(S, delta[..., None])[..., 0])
-        labels = ekf.labels + offset
-        co = np.array([[(min(la, lb), max(la, lb)) in together for lb in labels.tolist()] for la in labels.tolist()])
-        compatible = (d2 <= chi2.ppf(self.config.merge_confidence, 2)) & ~co
-        np.fill_diagonal(compatible, False)
+        compatible = (d2 <= chi2.ppf(self.config.merge_confidence, 2)) & ~together
         local_labels = ekf.labels.copy()  # merging renumbers the slots
         aliases: dict[int, int] = {}
         for a, b in zip(*np.nonzero(np.triu(compatible))):

@@ -313,10 +313,10 @@ class LostDetector:
         z = np.asarray(detections, dtype=float).reshape(-1, 2)
         z = z[self.sensor.is_valid(z)]
         ekf = local.ekf
-        present = np.array([lb for lb in self._present.tolist() if ekf.slot_of(lb) is not None], dtype=np.int64)
+        slots = np.flatnonzero(np.isin(ekf.labels, self._present))  # those still there, in slot order as before
+        present = ekf.labels[slots]
         if len(z) == 0 or len(present) == 0:
             return False
-        slots = np.array([ekf.slot_of(lb) for lb in present.tolist()], dtype=np.int64)
         z_hat, S, _, _ = ekf.predicted_observations(self.sensor, slots)
         view = in_view_probability(self.sensor, z_hat, S)
         gate, confidence = local.associator.new_gate, local.config.association.new_confidence
