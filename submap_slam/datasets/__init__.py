@@ -8,7 +8,8 @@ scenario on a classic toolbox world file; ``isam:PATH`` reads an iSAM text log (
 Park); ``mrclam:DIR#N`` reads robot N of a UTIAS MRCLAM dataset; ``g2o:PATH`` / ``toro:PATH``
 read a pose+landmark graph whose poses form an odometry chain (DLR); ``islsjf:DIR`` reads an
 I-SLSJF simulated world (MATLAB files, e.g. ``islsjf:islsjf/535_data_5_local_maps``);
-``vp:DIR`` (``vp`` alone: the shared ``victoria_park/``) reads the raw Victoria Park logs with their GPS.
+``vp:DIR`` (``vp`` alone: the shared ``victoria_park/``) reads the raw Victoria Park logs with their GPS;
+``carpark:DIR`` (``carpark`` alone: the shared ``carpark/``) turns the ACFR car park's raw laser scans into detections.
 ``options`` are the fields of the matching configuration (validated; errors name the field).
 A relative path is taken as given when it exists, else looked up under the datasets folder
 (``$SUBMAP_SLAM_DATA``, else ``../shared/datasets``; :mod:`~submap_slam.datasets.paths`).
@@ -21,6 +22,7 @@ from typing import Any, Callable
 from pydantic import BaseModel
 
 from ..stream import Dataset
+from .carpark import carpark_kind
 from .graph_files import g2o_kind, toro_kind
 from .isam_text import isam_kind
 from .islsjf import islsjf_kind
@@ -93,6 +95,7 @@ DATASET_KINDS: dict[str, DatasetKind] = {
     "g2o": g2o_kind,
     "toro": toro_kind,
     "vp": vp_kind,
+    "carpark": carpark_kind,
 }
 """Dataset kind → function ``(arg, options) → validated configuration`` (:data:`DatasetKind`),
 whose docstring's first line is its usage. A file format's configuration has a
