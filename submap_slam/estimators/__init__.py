@@ -12,6 +12,7 @@ from .odometry import OdometryConfig, OdometryEstimator
 from .batch import BatchConfig, BatchEstimator
 from .isam2 import ISAM2Config, ISAM2Estimator
 from .submap import LoopClosureConfig, SubmapConfig, SubmapEstimator
+from .dc import DCConfig, DCEstimator
 
 __all__ = [
     "Estimator",
@@ -32,4 +33,6 @@ __all__ = [
     "LoopClosureConfig",
     "SubmapConfig",
     "SubmapEstimator",
+    "DCConfig",
+    "DCEstimator",
 ]
