@@ -44,12 +44,12 @@ def test_chain_relative_pose_and_covariance_match_sequential_composition(seed):
         assert np.all(np.linalg.eigvalsh(back_cov) > 0)
 
 
-def _world(seed, n=40):
+def _world(seed, n=40, sigma_heading=0.002):
     """A chain whose true increments are perturbed by their covariance; true closures measured
     with noise from their covariance, against the dead-reckoned (noisy) chain."""
     rng = np.random.default_rng(seed)
     moves, _ = _random_chain(rng, n)
-    covs = np.tile(np.diag([0.1, 0.1, 0.002]) ** 2, (n, 1, 1))  # 20 links: ~1.5 m across a loop
+    covs = np.tile(np.diag([0.1, 0.1, sigma_heading]) ** 2, (n, 1, 1))  # 20 links: ~1.5 m across a loop
     noisy = np.array([rng.multivariate_normal(u, c) for u, c in zip(moves, covs)])
     chain = SubmapChain()
     for u, c in zip(noisy, covs):
@@ -87,9 +87,26 @@ def test_two_consistent_wrong_closures_lose_to_three_correct_ones():
     assert pcm.propose(chain, _closure(rng, truth, 1, 21, shift))  # first: nothing to contradict it
     assert pcm.propose(chain, _closure(rng, truth, 2, 22, shift))  # consistent with the first
     assert not pcm.propose(chain, _closure(rng, truth, 5, 25))  # 1 correct < 2 wrong
-    assert pcm.propose(chain, _closure(rng, truth, 7, 27))  # {correct, correct} ties the wrong pair
-    assert pcm.propose(chain, _closure(rng, truth, 9, 31))
+    assert not pcm.propose(chain, _closure(rng, truth, 7, 27))  # {correct, correct} only ties the wrong pair
+    assert pcm.propose(chain, _closure(rng, truth, 9, 31))  # three correct outnumber it
+    assert pcm.propose(chain, _closure(rng, truth, 11, 33))
     assert not pcm.graph.has_edge(0, 2) and pcm.graph.has_edge(0, 1) and pcm.graph.has_edge(2, 4)
+
+
+def test_a_wrong_closure_contradicting_one_accepted_closure_is_rejected():
+    """Two closures into one submap, from two neighbouring older submaps: the second is wrong by an
+    aliased 12 m. Through the long chain it agrees with the older correct closures; it contradicts
+    only the first closure into the same submap — a tie of clique sizes, which goes to the fused set."""
+    rng, chain, truth = _world(3, sigma_heading=0.03)  # 26 links: ±9° of heading
+    pcm = PairwiseConsistency(chi2.ppf(0.999, 3))
+    for i, j in [(0, 12), (1, 13), (2, 14)]:
+        assert pcm.propose(chain, _closure(rng, truth, i, j))
+    assert pcm.propose(chain, _closure(rng, truth, 4, 38))
+    wrong = _closure(rng, truth, 5, 38, world_shift=np.array([12.0, 0.0]))
+    assert not pcm.propose(chain, wrong)
+    assert not pcm.graph.has_edge(4, 3)  # it contradicts the closure into the same submap ...
+    assert len(list(pcm.graph.neighbors(4))) >= 1  # ... and agrees with an older one through the chain
+    assert pcm.propose(chain, _closure(rng, truth, 6, 39))
 
 
 def test_only_the_window_of_preceding_closures_is_compared():

@@ -138,12 +138,16 @@ class PairwiseConsistency:
         return inverse(h.transform), J @ h.cov @ J.T
 
     def propose(self, chain: SubmapChain, hypothesis: LoopClosureHypothesis) -> bool:
-        """Add a closure; ``True`` if it belongs to a maximum clique of mutually consistent
-        closures among itself and the :attr:`window` preceding ones.
+        """Add a closure; ``True`` if it *extends* a maximum clique of mutually consistent
+        closures among the :attr:`window` preceding ones (the clique of its consistent
+        neighbours is as large as the largest clique without it).
 
-        So a wrong closure among correct ones is rejected. Earlier decisions stand (what was
-        accepted has been fused): a wrong closure proposed before any correct one is accepted,
-        but it does not block the correct ones that follow.
+        So a wrong closure among correct ones is rejected, also when it contradicts only one of
+        them: a long, loose chain makes a wrong closure consistent with most correct ones, and
+        a tie between "the correct set" and "the correct set minus one, plus the new closure"
+        must go to the set already fused. Earlier decisions stand (what was accepted has been
+        fused): a wrong closure proposed before any correct one is accepted, and the correct
+        ones that follow are accepted once they outnumber it.
         """
         node = len(self.hypotheses)
         recent = list(range(max(0, node - self.window), node))
@@ -152,7 +156,7 @@ class PairwiseConsistency:
         for other in recent:
             if self.cycle_distance(chain, hypothesis, self.hypotheses[other]) <= self.gate:
                 self.graph.add_edge(node, other)
-        return _clique_number(self.graph, list(self.graph.neighbors(node))) + 1 >= _clique_number(self.graph, recent)
+        return _clique_number(self.graph, list(self.graph.neighbors(node))) >= _clique_number(self.graph, recent)
 
 
 def _clique_number(graph: nx.Graph, nodes: list[int]) -> int:
