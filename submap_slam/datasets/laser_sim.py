@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["LaserWorld", "LaserConfig", "Scan", "cast", "simulate_scan", "NO_HIT", "WALL", "POLE", "REFLECTOR"]
+__all__ = ["LaserWorld", "LaserConfig", "Scan", "cast", "simulate_scan", "room_world", "true_walls", "true_points", "score_lines", "score_points", "LineScore", "PointScore", "NO_HIT", "WALL", "POLE", "REFLECTOR"]
 
 NO_HIT, WALL, POLE, REFLECTOR = -1, 0, 1, 2
 """What a beam hit (``Scan.hit_kind``)."""
@@ -150,3 +150,132 @@ def simulate_scan(world: LaserWorld, pose: np.ndarray, config: LaserConfig, rng:
     ranges = np.where(hit, np.minimum(noisy, config.max_range), config.max_range)
     intensity = np.where(kind == REFLECTOR, config.reflector_intensity, 0.0)
     return Scan(ranges, angles, intensity, kind, row, np.asarray(pose, dtype=float).copy())
+
+
+def room_world(rng: np.random.Generator, size: float = 20.0, boxes: int = 4, poles: int = 8, reflectors: int = 6) -> LaserWorld:
+    """A random test world: a square room of side ``size`` m centred on the origin, ``boxes``
+    rectangular obstacles (0.8–3 m sides, four walls each), ``poles`` (radius 0.05–0.3 m) and
+    ``reflectors`` (radius 0.05 m), all inside the room and at least 1 m from the origin and from
+    each other's centres."""
+    half = size / 2
+    walls = [[[-half, -half], [half, -half]], [[half, -half], [half, half]],
+             [[half, half], [-half, half]], [[-half, half], [-half, -half]]]
+    centres: list[np.ndarray] = []
+
+    def place(margin: float) -> np.ndarray:
+        while True:
+            c = rng.uniform(-half + margin, half - margin, size=2)
+            if np.hypot(*c) > 1.0 + margin and all(np.hypot(*(c - o)) > 1.0 + margin for o in centres):
+                centres.append(c)
+                return c
+
+    for _ in range(boxes):
+        w, h = rng.uniform(0.8, 3.0, size=2)
+        c = place(max(w, h))
+        x0, x1, y0, y1 = c[0] - w / 2, c[0] + w / 2, c[1] - h / 2, c[1] + h / 2
+        walls += [[[x0, y0], [x1, y0]], [[x1, y0], [x1, y1]], [[x1, y1], [x0, y1]], [[x0, y1], [x0, y0]]]
+    pole_rows = [[*place(0.5), rng.uniform(0.05, 0.3)] for _ in range(poles)]
+    reflector_rows = [[*place(0.5), 0.05] for _ in range(reflectors)]
+    return LaserWorld(np.array(walls), np.array(pole_rows).reshape(-1, 3), np.array(reflector_rows).reshape(-1, 3))
+
+
+def true_walls(scan: Scan, world: LaserWorld, min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The walls hit by at least ``min_points`` beams: ``(rows (k,) in ``world.walls``, rho (k,) m,
+    alpha (k,) rad)``, each wall's line in the sensor frame (normal form, ρ ≥ 0)."""
+    rows, counts = np.unique(scan.hit_index[scan.hit_kind == WALL], return_counts=True)
+    rows = rows[counts >= min_points]
+    walls = world.walls[rows]
+    x, y, th = scan.pose
+    c, s = math.cos(th), math.sin(th)
+    local = (walls - [x, y]) @ np.array([[c, -s], [s, c]])  # world → sensor frame, (k, 2, 2)
+    e = local[:, 1] - local[:, 0]
+    alpha = np.arctan2(e[:, 0], -e[:, 1])  # normal of the direction e
+    rho = local[:, 0, 0] * np.cos(alpha) + local[:, 0, 1] * np.sin(alpha)
+    alpha = np.where(rho < 0, alpha + math.pi, alpha)
+    return rows, np.abs(rho), np.arctan2(np.sin(alpha), np.cos(alpha))
+
+
+def true_points(scan: Scan, world: LaserWorld, kinds: tuple[int, ...], min_points: int):
+    """The circles of ``kinds`` (:data:`POLE`, :data:`REFLECTOR`) hit by at least ``min_points``
+    beams: ``(centres (k, 2) m in the sensor frame, diameters (k,) m)``."""
+    centres, diameters = [], []
+    for kind in kinds:
+        objects = world.poles if kind == POLE else world.reflectors
+        rows, counts = np.unique(scan.hit_index[scan.hit_kind == kind], return_counts=True)
+        rows = rows[counts >= min_points]
+        x, y, th = scan.pose
+        c, s = math.cos(th), math.sin(th)
+        centres.append((objects[rows, :2] - [x, y]) @ np.array([[c, -s], [s, c]]))
+        diameters.append(2 * objects[rows, 2])
+    return np.concatenate(centres).reshape(-1, 2), np.concatenate(diameters)
+
+
+@dataclass(frozen=True)
+class LineScore:
+    """Extracted lines of one scan against its walls (:func:`score_lines`).
+
+    Attributes:
+        walls: walls seen (by at least ``min_points`` beams); found: those with a correct line.
+        extracted: lines extracted; correct: those on a seen wall within the tolerances.
+        d_rho: ``(correct,)`` m, ``d_alpha``: ``(correct,)`` rad — extracted minus true.
+    """
+
+    walls: int
+    found: int
+    extracted: int
+    correct: int
+    d_rho: np.ndarray
+    d_alpha: np.ndarray
+
+
+def score_lines(lines, scan: Scan, world: LaserWorld, min_points: int, rho_tol: float = 0.1,
+                alpha_tol: float = math.radians(3.0)) -> LineScore:
+    """Score ``lines`` (:class:`~submap_slam.features.LineFeatures` of ``scan``): a line is
+    correct when most of its beams hit one seen wall and its ``(ρ, α)`` is within ``rho_tol`` m
+    and ``alpha_tol`` rad of that wall's."""
+    rows, rho, alpha = true_walls(scan, world, min_points)
+    where = {int(r): i for i, r in enumerate(rows.tolist())}
+    found, d_rho, d_alpha = set(), [], []
+    for k, (lo, hi) in enumerate(lines.beams.tolist()):
+        hits = scan.hit_index[lo:hi + 1][scan.hit_kind[lo:hi + 1] == WALL]
+        if len(hits) == 0:
+            continue
+        values, counts = np.unique(hits, return_counts=True)
+        i = where.get(int(values[np.argmax(counts)]))
+        if i is None:
+            continue
+        dr, da = lines.rho[k] - rho[i], math.remainder(lines.alpha[k] - alpha[i], 2 * math.pi)
+        if abs(dr) <= rho_tol and abs(da) <= alpha_tol:
+            found.add(i)
+            d_rho.append(dr)
+            d_alpha.append(da)
+    return LineScore(len(rows), len(found), len(lines), len(d_rho), np.array(d_rho), np.array(d_alpha))
+
+
+@dataclass(frozen=True)
+class PointScore:
+    """Point features of one scan against the true circles (:func:`score_points`).
+
+    Attributes:
+        true: circles seen; extracted: features; matched: pairs within the gate.
+        position_error: ``(matched,)`` m; diameter_error: ``(matched,)`` m (extracted − true).
+    """
+
+    true: int
+    extracted: int
+    matched: int
+    position_error: np.ndarray
+    diameter_error: np.ndarray
+
+
+def score_points(features, centres: np.ndarray, diameters: np.ndarray, gate: float = 0.3) -> PointScore:
+    """Pair ``features`` (:class:`~submap_slam.features.PointFeatures`) with the true ``centres
+    (k, 2)`` m (sensor frame) as mutual nearest neighbours within ``gate`` m."""
+    xy = features.xy
+    if len(xy) == 0 or len(centres) == 0:
+        return PointScore(len(centres), len(xy), 0, np.zeros(0), np.zeros(0))
+    dist = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=2)
+    near, back = dist.argmin(axis=1), dist.argmin(axis=0)
+    pair = np.flatnonzero((back[near] == np.arange(len(xy))) & (dist[np.arange(len(xy)), near] <= gate))
+    return PointScore(len(centres), len(xy), len(pair), dist[pair, near[pair]],
+                      features.diameter[pair] - diameters[near[pair]])

@@ -14,7 +14,7 @@ import scipy.optimize
 
 from ..geometry import wrap_angle
 
-__all__ = ["LineFit", "fit_line_tls", "fit_circle", "point_line_distance"]
+__all__ = ["LineFit", "tls_line", "fit_line_tls", "fit_circle", "point_line_distance"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,18 @@ class LineFit:
 def point_line_distance(points: np.ndarray, rho: float, alpha: float) -> np.ndarray:
     """``(n,)`` m, unsigned orthogonal distance of ``points (n, 2)`` from the line ``(ρ, α)``."""
     return np.abs(points[:, 0] * math.cos(alpha) + points[:, 1] * math.sin(alpha) - rho)
+
+
+def tls_line(points: np.ndarray) -> tuple[float, float]:
+    """``(ρ, α)`` of the total-least-squares line of ``points (n, 2)`` (m), without covariance
+    (:func:`fit_line_tls` for the formulas); NaN when there is no direction (coincident points)."""
+    mean = points.mean(axis=0)
+    d = points - mean
+    num, den = -2.0 * float(d[:, 0] @ d[:, 1]), float(d[:, 1] @ d[:, 1] - d[:, 0] @ d[:, 0])
+    if num * num + den * den <= 1e-24:
+        return float("nan"), float("nan")
+    alpha = 0.5 * math.atan2(num, den)
+    return float(mean[0] * math.cos(alpha) + mean[1] * math.sin(alpha)), alpha
 
 
 def fit_line_tls(points: np.ndarray, point_covs: np.ndarray) -> LineFit:
@@ -103,7 +115,9 @@ def fit_circle(points: np.ndarray) -> tuple[np.ndarray, float, float]:
         raise ValueError(f"a circle needs (n, 2) points with n >= 3, got {p.shape}")
     A = np.column_stack([p, np.ones(len(p))])
     b = -(p**2).sum(axis=1)
-    (D, E, F), *_ = np.linalg.lstsq(A, b, rcond=None)
+    (D, E, F), _, rank, _ = np.linalg.lstsq(A, b, rcond=None)
+    if rank < 3:
+        raise ValueError("the points are collinear: no circle")
     centre = np.array([-D / 2, -E / 2])
     r2 = centre @ centre - F
     if not (np.isfinite(r2) and r2 > 0):

@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .fitting import LineFit, fit_line_tls, point_line_distance
+from .fitting import LineFit, fit_line_tls, point_line_distance, tls_line
 from .points import segment_by_jumps
 from .scan import check_scan, point_covariances, scan_points, split_runs
 
@@ -120,6 +120,11 @@ class _Scan:
     def fit(self, idx: np.ndarray) -> LineFit:
         return fit_line_tls(self.points[idx], self.covs[idx])
 
+    def is_line(self, idx: np.ndarray) -> bool:
+        """Whether the TLS line of beams ``idx`` keeps every point within the threshold."""
+        rho, alpha = tls_line(self.points[idx])
+        return bool(np.isfinite(rho) and point_line_distance(self.points[idx], rho, alpha).max() <= self.config.threshold)
+
     def keep(self, idx: np.ndarray) -> tuple[LineFit, np.ndarray] | None:
         """The fit of beams ``idx`` if it is long and dense enough."""
         if len(idx) < self.config.min_points:
@@ -188,9 +193,8 @@ def _merge(scan: _Scan, fits: list[tuple[LineFit, np.ndarray]]) -> list[tuple[Li
             prev_fit, prev_idx = out[-1]
             if abs(math.remainder(prev_fit.alpha - fit[0].alpha, 2 * math.pi)) < scan.config.merge_angle:
                 union = np.union1d(prev_idx, fit[1])
-                joined = scan.fit(union)
-                if point_line_distance(scan.points[union], joined.rho, joined.alpha).max() <= scan.config.threshold:
-                    out[-1] = (joined, union)
+                if scan.is_line(union):
+                    out[-1] = (scan.fit(union), union)
                     continue
         out.append(fit)
     return out
@@ -204,14 +208,11 @@ def incremental(ranges, angles, config: LineConfig = LineConfig()) -> LineFeatur
         start = 0
         while len(seg) - start >= config.min_points:
             end = start + config.min_points  # the line is seg[start:end]
-            line = scan.fit(seg[start:end])
-            if point_line_distance(scan.points[seg[start:end]], line.rho, line.alpha).max() > config.threshold:
+            if not scan.is_line(seg[start:end]):
                 start += 1  # no line starts here
                 continue
             while end < len(seg):
-                trial = seg[start:end + 1]
-                candidate = scan.fit(trial)
-                if point_line_distance(scan.points[trial], candidate.rho, candidate.alpha).max() > config.threshold:
+                if not scan.is_line(seg[start:end + 1]):
                     break
                 end += 1
             kept = scan.keep(seg[start:end])
