@@ -48,7 +48,7 @@ from .ekf import EKFConfig, EKFSlamEstimator
 from .registry import register
 from .submap.record import ClosingPolicy
 
-__all__ = ["DCConfig", "DCEstimator", "relative_features"]
+__all__ = ["DCConfig", "DCEstimator", "relative_features", "match_features"]
 
 
 class DCConfig(BaseModel):
@@ -95,6 +95,23 @@ def relative_features(m: StochasticMap) -> tuple[np.ndarray, np.ndarray]:
     cross = J_r @ P_rf @ Rt.T
     cov = J_r @ P_rr @ np.swapaxes(J_r, 1, 2) + cross + np.swapaxes(cross, 1, 2) + Rt @ P_ff @ Rt.T
     return p, 0.5 * (cov + np.swapaxes(cov, 1, 2))
+
+
+def match_features(a: StochasticMap, b: StochasticMap, config: DCConfig) -> np.ndarray:
+    """Pair B's features with A's without labels, B's base being A's robot: ``config.matcher``
+    (JCBB or CCDA) between A's features in A's robot frame (:func:`relative_features`) and B's,
+    under the exact prior "B's frame is A's robot". Returns ``(m, 2)`` slots (in A, in B),
+    empty when the matcher accepts no match."""
+    if a.num_features == 0 or b.num_features == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pa, ca = relative_features(a)
+    pb, cb = b.features(), b.feature_covs()
+    prior, prior_cov = np.zeros(3), 1e-9 * np.eye(3)
+    if config.matcher == "jcbb":
+        match, _ = jcbb_match_maps(pa, ca, pb, cb, config.jcbb, prior=prior, prior_cov=prior_cov)
+    else:
+        match, _ = match_maps(pa, ca, pb, cb, config.ccda, prior=prior, prior_cov=prior_cov)
+    return np.zeros((0, 2), dtype=np.int64) if match is None else match.pairs
 
 
 @register
@@ -198,16 +215,7 @@ class DCEstimator(Estimator):
         if self.known:
             _, ia, ib = np.intersect1d(a.labels, b.labels, return_indices=True)
             return np.column_stack([ia, ib]).astype(np.int64)
-        if a.num_features == 0 or b.num_features == 0:
-            return np.zeros((0, 2), dtype=np.int64)
-        pa, ca = relative_features(a)
-        pb, cb = b.features(), b.feature_covs()
-        prior, prior_cov = np.zeros(3), 1e-9 * np.eye(3)  # B's base is A's robot, exactly
-        if self.config.matcher == "jcbb":
-            match, _ = jcbb_match_maps(pa, ca, pb, cb, self.config.jcbb, prior=prior, prior_cov=prior_cov)
-        else:
-            match, _ = match_maps(pa, ca, pb, cb, self.config.ccda, prior=prior, prior_cov=prior_cov)
-        return np.zeros((0, 2), dtype=np.int64) if match is None else match.pairs
+        return match_features(a, b, self.config)
 
     def current_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The robot's world pose: the stack's robot poses composed with the open local map's."""
