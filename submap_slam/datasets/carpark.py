@@ -305,7 +305,7 @@ def score_beacons(landmarks_xy: np.ndarray, beacons: np.ndarray, alignment: np.n
 
 
 def carpark_kind(arg: str, options: dict[str, Any]) -> CarparkConfig:
-    """carpark[:DIR] — the ACFR car park from raw laser scans, with GPS and 15 beacons (default: carpark/ of the datasets folder).
+    """carpark[:DIR] — the ACFR car park from raw laser scans, GPS, 15 beacons (default: carpark/ of the datasets folder).
 
     ``DIR`` is taken as given, or relative to the datasets folder (:mod:`~submap_slam.datasets.paths`).
     ``options`` are the other fields of :class:`CarparkConfig` (e.g. ``extractor = "poles"``).
