@@ -80,10 +80,11 @@ class ReflectorConfig(BaseModel):
 
 def extract_reflectors(ranges, angles, intensity, config: ReflectorConfig = ReflectorConfig()) -> PointFeatures:
     """The reflectors of one scan (see :class:`ReflectorConfig`): each run's mean range (plus
-    ``radius``) at its mean angle; ``diameter`` is the run's chord (m)."""
+    ``radius``) at its mean angle; ``diameter`` is the width its beams span, ``r̄·(Δθ + one beam)`` (m)."""
     r, a, inten = check_scan(ranges, angles, intensity)
     if inten is None:
         raise ValueError("extract_reflectors needs the scan's intensity")
+    step = float(np.median(np.diff(a))) if len(a) > 1 else 0.0
     hit = np.flatnonzero((inten > config.min_intensity) & (r < config.max_range))
     rng, brg, dia, beams = [], [], [], []
     runs = split_runs(hit, np.diff(hit, prepend=-10**9) > config.max_gap + 1)
@@ -92,7 +93,7 @@ def extract_reflectors(ranges, angles, intensity, config: ReflectorConfig = Refl
             rr, aa = r[part], a[part]
             rng.append(float(rr.mean()) + config.radius)
             brg.append(float(aa.mean()))
-            dia.append(float(rr.mean() * (aa[-1] - aa[0])))
+            dia.append(float(rr.mean() * (aa[-1] - aa[0] + step)))
             beams.append((int(part[0]), int(part[-1])))
     return PointFeatures.from_lists(rng, brg, dia, beams)
 
