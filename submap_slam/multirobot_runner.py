@@ -1,0 +1,257 @@
+"""Run multi-robot SLAM on a :class:`~submap_slam.multirobot.MultiRobotDataset`, score and write it.
+
+:func:`run_multirobot` feeds every robot's steps to a
+:class:`~submap_slam.estimators.multirobot.MultiRobotEstimator` in time order (robots in index
+order within one instant; ids hidden unless in known mode), then the robot-to-robot detections
+of that instant, and collects a :class:`MultiRobotResult`: one trajectory per robot and one
+map, all in the first robot's frame (the first robot starts at its dataset's start, so that
+frame is the truth's world frame). :func:`evaluate_multirobot` scores it per robot and merged;
+:func:`write_multirobot` writes a TUM file per robot, the map, the metrics and a figure.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from .estimators.base import EstimatorSetup, LandmarkMap
+from .estimators.multirobot import Anchor, MultiRobotConfig, MultiRobotEstimator
+from .evaluation.metrics import ate, landmark_rmse
+from .geometry import compose
+from .multirobot import MultiRobotDataset
+from .stream import UNKNOWN_ID
+
+__all__ = ["RobotTrack", "MultiRobotResult", "run_multirobot", "evaluate_multirobot", "write_multirobot",
+           "plot_multirobot"]
+
+
+@dataclass(frozen=True)
+class RobotTrack:
+    """One robot's part of a multi-robot result.
+
+    Attributes:
+        name: the robot's name.
+        times: ``(K + 1,)`` s.
+        poses: ``(K + 1, 3)`` in the first robot's frame, or in its own frame if not anchored.
+        pose_covs: ``(K + 1, 3, 3)``.
+        anchored: whether its frame was found.
+        anchor: how and when (``None`` if never).
+        frame: ``(3,)`` its start in the world as estimated, and ``frame_cov`` ``(3, 3)`` its
+            marginal covariance (NaN if not anchored).
+    """
+
+    name: str
+    times: np.ndarray
+    poses: np.ndarray
+    pose_covs: np.ndarray
+    anchored: bool
+    anchor: Anchor | None
+    frame: np.ndarray
+    frame_cov: np.ndarray
+
+
+@dataclass(frozen=True)
+class MultiRobotResult:
+    """What :func:`run_multirobot` returns.
+
+    Attributes:
+        dataset: the dataset's name.
+        association: ``"known"`` or the front ends' association mode.
+        robots: one :class:`RobotTrack` per robot.
+        landmarks: the merged map (first robot's frame).
+        landmark_truth_ids: ``(M,)`` majority true id of each map landmark's detections.
+        detection_edges: ``(E, 4)`` world ``[x_o, y_o, x_t, y_t]`` of the robot-to-robot factors
+            (observer and target positions on their final trajectories).
+        total_time: s of the whole run; ``finalize_time`` of the final solve.
+        diagnostics: counts of the estimator.
+    """
+
+    dataset: str
+    association: str
+    robots: list[RobotTrack]
+    landmarks: LandmarkMap
+    landmark_truth_ids: np.ndarray
+    detection_edges: np.ndarray
+    total_time: float
+    finalize_time: float
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+def run_multirobot(dataset: MultiRobotDataset, config: MultiRobotConfig | dict | None = None,
+                   blas_threads: int | None = 1) -> MultiRobotResult:
+    """Run :class:`~submap_slam.estimators.multirobot.MultiRobotEstimator` on ``dataset``
+    (``blas_threads`` as in :func:`submap_slam.runner.run`: one, the fastest for small filters)."""
+    with threadpool_limits(limits=blas_threads, user_api="blas"):
+        return _run(dataset, config)
+
+
+def _run(dataset: MultiRobotDataset, config: MultiRobotConfig | dict | None) -> MultiRobotResult:
+    t_start = time.perf_counter()
+    setups = [EstimatorSetup.from_dataset(d) for d in dataset.robots]
+    est = MultiRobotEstimator(setups, dataset.robot_sensor, config)
+    streams = [_events(r, d.steps) for r, d in enumerate(dataset.robots)]
+    det = dataset.detections
+    next_det = 0
+    labels: list[list[np.ndarray]] = [[] for _ in dataset.robots]
+    ids: list[list[np.ndarray]] = [[] for _ in dataset.robots]
+    starts = [d.start_time for d in dataset.robots]
+    for t, r, k in heapq.merge(*streams):
+        while next_det < len(det) and det.time[next_det] < t - 1e-6:  # every step up to then is processed
+            _detect(est, det, next_det, starts)
+            next_det += 1
+        step = dataset.robots[r].steps[k]
+        labels[r].append(est.process(r, step if est.sees_landmark_ids else step.without_ids()))
+        ids[r].append(step.observations.landmark_id)
+    for n in range(next_det, len(det)):
+        _detect(est, det, n, starts)
+    t0 = time.perf_counter()
+    est.finalize()
+    finalize_time = time.perf_counter() - t0
+
+    tracks = []
+    for r, d in enumerate(dataset.robots):
+        poses, covs = est.trajectory(r)
+        frame, frame_cov = est.frame(r)
+        tracks.append(RobotTrack(dataset.robot_names[r], d.times, poses, covs, est.anchored(r),
+                                 est.robots[r].anchor, frame, frame_cov))
+    landmark_map = est.landmark_map()
+    votes: dict[int, Counter] = {}
+    for r in range(len(dataset.robots)):
+        if not est.anchored(r) or not labels[r]:
+            continue
+        final = est.final_labels(r, np.concatenate(labels[r]))
+        for lb, tid in zip(final.tolist(), np.concatenate(ids[r]).tolist()):
+            if lb >= 0:
+                votes.setdefault(lb, Counter())[tid] += 1
+    truth_ids = np.array([votes[lb].most_common(1)[0][0] if lb in votes else UNKNOWN_ID
+                          for lb in landmark_map.labels.tolist()], dtype=np.int64)
+    edges = _edge_positions(est, tracks)
+    return MultiRobotResult(dataset.name, "known" if est.known else est.config.front_end.local.association.mode,
+                            tracks, landmark_map, truth_ids, edges, time.perf_counter() - t_start, finalize_time,
+                            est.diagnostics())
+
+
+def _events(robot: int, steps):
+    """``(time, robot, step index)`` of each step, in order."""
+    return ((s.time, robot, k) for k, s in enumerate(steps))
+
+
+def _detect(est: MultiRobotEstimator, det, n: int, starts: list[float]) -> None:
+    o, t = int(det.observer[n]), int(det.target[n])
+    if det.time[n] <= max(starts[o], starts[t]) + 1e-6:
+        return  # a robot that has not started has no pose to attach it to
+    est.observe_robots(float(det.time[n]), o, t, np.array([det.range[n], det.bearing[n]]))
+
+
+def _edge_positions(est: MultiRobotEstimator, tracks: list[RobotTrack]) -> np.ndarray:
+    rows = []
+    for d in est.detections:
+        if d.used and tracks[d.observer].anchored and tracks[d.target].anchored:
+            rows.append([*tracks[d.observer].poses[d.pose_index[0], :2], *tracks[d.target].poses[d.pose_index[1], :2]])
+    return np.array(rows, dtype=float).reshape(-1, 4)
+
+
+def evaluate_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset) -> dict[str, Any]:
+    """Metrics per robot and merged.
+
+    Per robot: ``ate_world`` (m, RMS position error in the first robot's frame, no alignment:
+    the frame found counts), ``ate_aligned`` (m, after aligning that robot's path alone: its
+    own shape), ``anchored``, ``anchor_how``, ``anchor_time`` (s after the first robot's
+    start), ``frame_error`` (``[dx, dy, dθ]`` of its estimated start against the truth) and
+    ``frame_sigma`` (the marginal σ of that start), ``frame_nees`` (χ²₃ of that error).
+    Merged: ``ate_world`` over every anchored robot's poses, landmark RMSE (no alignment) and
+    the map's size against the true landmarks seen.
+    """
+    out: dict[str, Any] = {"dataset": result.dataset, "association": result.association, "robots": {}}
+    t0 = dataset.robots[0].start_time
+    errors = []
+    for track, data in zip(result.robots, dataset.robots):
+        truth = data.truth.poses
+        row: dict[str, Any] = {"anchored": track.anchored, "steps": len(track.poses) - 1,
+                               "ate_aligned": ate(track.poses, truth, align=True).rmse}
+        if track.anchor is not None:
+            row["anchor_how"], row["anchor_time"] = track.anchor.how, float(track.anchor.time - t0)
+        if track.anchored:
+            e = np.linalg.norm(track.poses[:, :2] - truth[:, :2], axis=1)
+            e = e[np.isfinite(e)]
+            errors.append(e)
+            row["ate_world"] = float(np.sqrt(np.mean(e**2)))
+            first = np.flatnonzero(np.isfinite(truth).all(axis=1))[0]
+            ferr = track.poses[first] - truth[first]
+            ferr[2] = (ferr[2] + np.pi) % (2 * np.pi) - np.pi
+            row["frame_error"] = ferr.tolist()
+            if np.all(np.isfinite(track.frame_cov)):
+                row["frame_sigma"] = np.sqrt(np.diag(track.frame_cov)).tolist()
+                row["frame_nees"] = float(ferr @ np.linalg.solve(track.frame_cov + 1e-12 * np.eye(3), ferr))
+        out["robots"][track.name] = row
+    merged: dict[str, Any] = {"anchored": sum(t.anchored for t in result.robots), "robots": len(result.robots)}
+    if errors:
+        allerr = np.concatenate(errors)
+        merged["ate_world"] = float(np.sqrt(np.mean(allerr**2)))
+    truth = dataset.robots[0].truth
+    lm = result.landmarks
+    keep = result.landmark_truth_ids >= 0
+    _, first = np.unique(result.landmark_truth_ids[keep], return_index=True)
+    ids, xy = result.landmark_truth_ids[keep][first], lm.xy[keep][first]
+    rmse, matched = landmark_rmse(ids, xy, truth.landmark_ids, truth.landmarks)
+    merged.update({"landmark_rmse": rmse, "landmarks_matched": matched, "map_size": len(lm),
+                   "true_landmarks_seen": len(np.unique(result.landmark_truth_ids[keep]))})
+    out["merged"] = merged
+    out["detection_factors"] = int(result.diagnostics.get("detection_factors", 0))
+    out["time"] = result.total_time
+    return out
+
+
+def write_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset, out_dir: str | Path) -> dict[str, Any]:
+    """Write ``<robot>.tum`` per robot, ``landmarks.csv``, ``metrics.json`` and ``multirobot.png``
+    into ``out_dir`` (created); returns the metrics."""
+    from .reporting.io import write_json, write_landmarks_csv, write_tum
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for track in result.robots:
+        write_tum(out / f"{track.name}.tum", track.times, track.poses)
+    write_landmarks_csv(out / "landmarks.csv", result.landmarks, result.landmark_truth_ids)
+    metrics = evaluate_multirobot(result, dataset)
+    write_json(out / "metrics.json", metrics)
+    plot_multirobot(result, dataset, out / "multirobot.png")
+    return metrics
+
+
+def plot_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset, path: str | Path) -> None:
+    """Every anchored path, the true paths (thin), the merged map, the true landmarks and the
+    robot-to-robot factors (grey segments), in the first robot's frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, (track, data) in enumerate(zip(result.robots, dataset.robots)):
+        c = colours[n % len(colours)]
+        ax.plot(*data.truth.poses[:, :2].T, color=c, lw=0.5, alpha=0.4)
+        if track.anchored:
+            how = f"{track.anchor.how} at {track.anchor.time - dataset.robots[0].start_time:.0f} s" if track.anchor else ""
+            ax.plot(*track.poses[:, :2].T, color=c, lw=1.2, label=f"{track.name} ({how})")
+        else:
+            ax.plot([], [], color=c, label=f"{track.name} (not anchored)")
+    for x0, y0, x1, y1 in result.detection_edges:
+        ax.plot([x0, x1], [y0, y1], color="0.5", lw=0.4, alpha=0.5)
+    truth = dataset.robots[0].truth
+    ax.scatter(*truth.landmarks.T, marker="+", color="k", s=40, label="true landmarks")
+    ax.scatter(*result.landmarks.xy.T, marker="o", facecolors="none", edgecolors="C3", s=30, label="merged map")
+    ax.set_aspect("equal")
+    ax.set_title(f"{result.dataset}: {len(result.robots)} robots, {result.association} ids, "
+                 f"{len(result.detection_edges)} robot-robot factors")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,162 @@
+"""Multi-robot submap SLAM on simulated worlds (submap_slam/estimators/multirobot.py), and the
+robot-to-robot factor (submap_slam/fusion/multirobot.py) checked by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from submap_slam.datasets.multirobot_sim import MultiRobotWorldConfig, simulate_multirobot
+from submap_slam.fusion.multirobot import (
+    MultiRobotGraph,
+    robot_base_key,
+    robot_detection_error,
+    robot_detection_factor,
+)
+from submap_slam.geometry import compose
+from submap_slam.multirobot import RobotDetections
+from submap_slam.multirobot_runner import evaluate_multirobot, run_multirobot
+
+FRAME_BOUND = chi2.ppf(0.999, 3)
+"""χ²₃ bound on a recovered frame's error against its stated covariance."""
+
+
+def _config(mode: str, detections: bool, maps: bool) -> dict:
+    return {"front_end": {"covariances": False, "smooth_paths": False, "final_batch": False,
+                          "relocalisation": {"enabled": False}, "local": {"association": {"mode": mode}}},
+            "use_detections": detections, "use_maps": maps}
+
+
+@pytest.fixture(scope="module")
+def world():
+    """Three robots on overlapping loops in a 60-landmark field (300 steps each)."""
+    return simulate_multirobot(MultiRobotWorldConfig(n_steps=300), seed=1)
+
+
+# ------------------------------------------------------------------ the factor, by hand
+
+
+def test_robot_detection_residual_by_hand():
+    # observer at (1, 0) facing +y (base at the origin, local pose (1, 0, π/2)); target at (1, 3):
+    # 3 m straight ahead, bearing 0. Measured (2.5, 0.1): error (0.5, -0.1).
+    base = np.zeros(3)
+    e = robot_detection_error(base, base, np.array([1.0, 0.0, math.pi / 2]), np.array([1.0, 3.0, 0.0]),
+                              np.array([2.5, 0.1]))
+    np.testing.assert_allclose(e, [0.5, -0.1], atol=1e-12)
+    # the target's base turned by π/2 about the origin moves it to (-3, 1): d = R(π/2)ᵀ(-4, 1) = (1, 4)
+    e = robot_detection_error(base, np.array([0.0, 0.0, math.pi / 2]), np.array([1.0, 0.0, math.pi / 2]),
+                              np.array([1.0, 3.0, 0.0]), np.array([0.0, 0.0]))
+    np.testing.assert_allclose(e, [math.hypot(1, 4), math.atan2(4, 1)], atol=1e-12)
+
+
+def test_robot_detection_jacobians_match_central_differences():
+    rng = np.random.default_rng(0)
+    bo, bt = np.array([1.0, -2.0, 0.7]), np.array([4.0, 1.0, -2.1])
+    po, pt = np.array([0.5, 0.3, 0.2]), np.array([-1.0, 2.0, 0.4])
+    z = np.array([3.0, 0.2])
+    _, J_o, J_t, L_o, L_t = robot_detection_error(bo, bt, po, pt, z, want_jacobians=True)
+    h = 1e-6
+    for k in range(3):
+        xi = np.zeros(3)
+        xi[k] = h  # GTSAM's right perturbation B ⊕ ξ (first order)
+        num_o = (robot_detection_error(compose(bo, xi), bt, po, pt, z)
+                 - robot_detection_error(compose(bo, -xi), bt, po, pt, z)) / (2 * h)
+        num_t = (robot_detection_error(bo, compose(bt, xi), po, pt, z)
+                 - robot_detection_error(bo, compose(bt, -xi), po, pt, z)) / (2 * h)
+        num_lo = (robot_detection_error(bo, bt, po + xi, pt, z) - robot_detection_error(bo, bt, po - xi, pt, z)) / (2 * h)
+        num_lt = (robot_detection_error(bo, bt, po, pt + xi, z) - robot_detection_error(bo, bt, po, pt - xi, z)) / (2 * h)
+        np.testing.assert_allclose(J_o[:, k], num_o, atol=1e-7)
+        np.testing.assert_allclose(J_t[:, k], num_t, atol=1e-7)
+        np.testing.assert_allclose(L_o[:, k], num_lo, atol=1e-7)
+        np.testing.assert_allclose(L_t[:, k], num_lt, atol=1e-7)
+    assert np.all(L_t[:, 2] == 0)  # the target's heading does not enter
+    del rng
+
+
+def test_robot_detection_factor_in_gtsam_gives_the_residual_and_whitening():
+    import gtsam
+
+    ko, kt = robot_base_key(0, 0), robot_base_key(1, 3)
+    assert ko != kt
+    cov = np.diag([0.2**2, 0.05**2])
+    factor = robot_detection_factor(ko, kt, np.array([1.0, 0.0, math.pi / 2]), np.array([1.0, 3.0, 0.0]),
+                                    np.array([2.5, 0.1]), cov)
+    values = gtsam.Values()
+    values.insert(ko, gtsam.Pose2(0, 0, 0))
+    values.insert(kt, gtsam.Pose2(0, 0, 0))
+    np.testing.assert_allclose(factor.unwhitenedError(values), [0.5, -0.1], atol=1e-12)
+    # GTSAM's error is ½ eᵀ Σ⁻¹ e = ½ (0.5²/0.04 + 0.1²/0.0025) = ½ (6.25 + 4) = 5.125
+    assert factor.error(values) == pytest.approx(5.125)
+
+
+def test_graph_with_one_detection_pair_fixes_the_second_robot():
+    """Two mutual detections at one time fix a robot's frame exactly: the solve puts it back
+    from a wrong guess."""
+    graph = MultiRobotGraph(np.zeros(3), np.zeros((3, 3)), solver="lm")
+    truth = np.array([3.0, 1.0, 2.0])  # robot 1's start in the world
+    graph.add_robot(1, truth + [0.5, -0.4, 0.3])
+    zero, R = np.zeros(3), np.diag([0.01**2, 0.001**2])
+    p0 = np.zeros(3)
+    z01 = robot_detection_error(zero, truth, p0, p0, np.zeros(2))  # what robot 0 sees of robot 1
+    z10 = robot_detection_error(truth, zero, p0, p0, np.zeros(2))
+    graph.add_detection(0, 0, p0, np.zeros((3, 3)), 1, 0, p0, np.zeros((3, 3)), z01, R)
+    graph.add_detection(1, 0, p0, np.zeros((3, 3)), 0, 0, p0, np.zeros((3, 3)), z10, R)
+    graph.solve()
+    np.testing.assert_allclose(graph.base(1, 0), truth, atol=1e-6)
+
+
+def test_robot_detections_refuse_self_detection():
+    with pytest.raises(ValueError, match="itself"):
+        RobotDetections(np.zeros(1), np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1), np.zeros(1))
+
+
+# ------------------------------------------------------------------ whole runs
+
+
+def _check_frames(metrics: dict, how: str) -> None:
+    for name, row in metrics["robots"].items():
+        assert row["anchored"], name
+        if name == "robot1":
+            continue
+        assert row["anchor_how"] == how, name
+        assert row["frame_nees"] <= FRAME_BOUND, (name, row["frame_error"], row["frame_sigma"])
+        assert max(row["frame_sigma"][:2]) < 0.2  # a frame, not a guess
+
+
+def test_known_ids_robots_anchored_by_detections_within_sigma(world):
+    result = run_multirobot(world, _config("known", detections=True, maps=False))
+    metrics = evaluate_multirobot(result, world)
+    _check_frames(metrics, "detections")
+    assert metrics["detection_factors"] > 0.9 * len(world.detections)  # gate drops few of consistent data
+    assert metrics["merged"]["ate_world"] < 0.2
+
+
+def test_withheld_ids_robots_anchored_by_ccda_within_sigma(world):
+    result = run_multirobot(world, _config("nn", detections=False, maps=True))
+    metrics = evaluate_multirobot(result, world)
+    _check_frames(metrics, "map")
+    merged = metrics["merged"]
+    assert merged["ate_world"] < 0.2
+    # one map: the true landmarks seen, each once (a missed cross-robot merge would add copies)
+    assert merged["map_size"] <= merged["true_landmarks_seen"] + 3
+
+
+def test_no_false_merge_under_aliasing():
+    """A layout repeated twice 30 m apart. Robot 1 maps both copies first; robot 2 comes from
+    afar and maps one of them only. With ids withheld and no detections, robot 2's map fits
+    either copy of the global map: it must stay unanchored (docs/multirobot.md: a copy the
+    global map does not hold yet cannot be told apart; that case is not this test)."""
+    rng = np.random.default_rng(4)
+    pattern = rng.uniform(-4, 4, (12, 2))
+    landmarks = np.concatenate([pattern + [-15, 0], pattern + [15, 0]])
+    routes = (((-20.0, -6.0), (22.0, -6.0), (22.0, 6.0), (-22.0, 6.0), (-22.0, -6.0), (-20.0, -6.0)),
+              ((15.0, -50.0), (15.0, -7.0), (22.0, -7.0), (22.0, 7.0), (8.0, 7.0), (8.0, -7.0), (15.0, -7.0),
+               (15.0, -50.0)))
+    world = simulate_multirobot(MultiRobotWorldConfig(num_robots=2, landmarks=tuple(map(tuple, landmarks)),
+                                                      routes=routes, n_steps=500), seed=0)
+    result = run_multirobot(world, _config("nn", detections=False, maps=True))
+    assert result.diagnostics.get("map_match_ambiguous", 0) >= 1
+    assert not result.robots[1].anchored
