@@ -76,6 +76,7 @@ CARPARK_COLUMNS = [
     ("extractor", "extractor", ""),
     ("beacons_matched", "beacons matched", "d"),
     ("beacon_rms_aligned", "beacon RMS, own alignment [m]", ".3f"),
+    ("beacon_median_aligned", "beacon median, own alignment [m]", ".3f"),
     ("beacon_rms_gps", "beacon RMS, GPS alignment [m]", ".3f"),
     ("landmarks", "landmarks", "d"),
     ("ate_gps", "ATE vs GPS [m]", ".3f"),
@@ -178,6 +179,20 @@ def score_point_extractors(scans) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------- the car park
 
 
+def nn_config(method: str) -> dict[str, Any]:
+    """The estimator options of ``method`` with nearest-neighbour association (where its
+    ``association_path`` says the mode lives)."""
+    from submap_slam.estimators import estimator_class
+
+    *parents, last = estimator_class(method).association_path
+    config: dict[str, Any] = {}
+    node = config
+    for name in parents:
+        node = node.setdefault(name, {})
+    node[last] = {"mode": "nn"}
+    return config
+
+
 def carpark_runs(runs) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """The car-park SLAM rows, and what the figure needs (the datasets and results by run)."""
     from submap_slam.datasets import load_dataset
@@ -191,12 +206,13 @@ def carpark_runs(runs) -> tuple[list[dict[str, Any]], dict[str, Any]]:
         if extractor not in datasets:
             datasets[extractor] = load_dataset("carpark", options={"extractor": extractor})
         ds = datasets[extractor]
-        result = run(method, ds, {"association": {"mode": "nn"}})
+        result = run(method, ds, nn_config(method))
         m = evaluate(result, ds)
         gps = reference_ate(result.times, result.poses, ds.reference.times, ds.reference.xy)
         b = score_beacons(result.landmarks.xy, ds.beacons, gps.alignment)
         rows.append({"method": method, "extractor": extractor, "beacons_matched": b["matched"],
-                     "beacon_rms_aligned": b["rms_aligned"], "beacon_rms_gps": b["rms_gps_aligned"],
+                     "beacon_rms_aligned": b["rms_aligned"], "beacon_median_aligned": b["median_aligned"],
+                     "beacon_rms_gps": b["rms_gps_aligned"],
                      "landmarks": m["landmarks"], "ate_gps": m["ate_reference"],
                      "ate_gps_median": m["ate_reference_median"], "ate_gps_max": m["ate_reference_max"],
                      "detections": ds.num_observations, "total_time_s": m["total_time"]})

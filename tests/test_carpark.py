@@ -63,7 +63,7 @@ def test_score_beacons_by_hand():
     score = score_beacons(est, beacons, quarter, gate=1.0)
     assert score["matched"] == 4 and score["landmarks"] == 5
     assert score["rms_gps_aligned"] == pytest.approx(math.sqrt(0.3**2 / 4))
-    assert score["rms_aligned"] < score["rms_gps_aligned"]
+    assert score["rms_aligned"] < score["rms_gps_aligned"] and score["median_aligned"] <= score["rms_aligned"]
     assert score_beacons(est, beacons, np.zeros(3), gate=1.0)["matched"] < 4
 
 

@@ -281,13 +281,13 @@ def score_beacons(landmarks_xy: np.ndarray, beacons: np.ndarray, alignment: np.n
 
     Returns:
         ``matched`` (beacons paired), ``rms_gps_aligned`` (m, RMS pair distance under
-        ``alignment``), ``rms_aligned`` (m, after the pairs' own alignment; NaN with fewer
-        than 3 pairs), ``landmarks`` (M).
+        ``alignment``), ``rms_aligned`` and ``median_aligned`` (m, after the pairs' own alignment;
+        NaN with fewer than 3 pairs), ``landmarks`` (M).
     """
     xy = transform_points(np.asarray(alignment, float), np.asarray(landmarks_xy, float).reshape(-1, 2))
     beacons = np.asarray(beacons, float)
     out: dict[str, float | int] = {"matched": 0, "rms_gps_aligned": float("nan"), "rms_aligned": float("nan"),
-                                   "landmarks": len(xy)}
+                                   "median_aligned": float("nan"), "landmarks": len(xy)}
     if len(xy) == 0:
         return out
     dist = np.linalg.norm(beacons[:, None, :] - xy[None, :, :], axis=2)
@@ -299,8 +299,8 @@ def score_beacons(landmarks_xy: np.ndarray, beacons: np.ndarray, alignment: np.n
     out["matched"] = len(pair)
     out["rms_gps_aligned"] = float(np.sqrt(np.mean(np.sum((est - ref) ** 2, axis=1))))
     if len(pair) >= 3:
-        own = transform_points(align_se2(est, ref), est)
-        out["rms_aligned"] = float(np.sqrt(np.mean(np.sum((own - ref) ** 2, axis=1))))
+        own = np.linalg.norm(transform_points(align_se2(est, ref), est) - ref, axis=1)
+        out["rms_aligned"], out["median_aligned"] = float(np.sqrt(np.mean(own**2))), float(np.median(own))
     return out
 
 
