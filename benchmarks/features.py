@@ -9,8 +9,9 @@ of Nguyen et al. (2005): *TruePos* = walls seen (≥ ``min_points`` beams) that 
 walls seen; *FalsePos* = extracted lines that are not correct / lines extracted (a line is correct
 when most of its beams hit one seen wall and it is within 0.1 m and 3° of it); precision = the
 standard deviations of Δρ and Δα of the correct lines; time per scan. The point extractors
-(reflectors from intensity; poles, against the poles and the reflectors' posts seen by ≥ 3 beams)
-get recall, precision (mutual nearest neighbours within 0.3 m), centre and diameter errors.
+(reflectors from intensity; poles, against the poles and the reflectors' posts seen by ≥ 2 beams,
+the extractor's ``min_points``) get recall, precision (mutual nearest neighbours within 0.3 m),
+centre and diameter errors.
 
 Part 2, the car park (``carpark``, the shared ``carpark/``): ``ekf`` and ``submap`` with
 nearest-neighbour association on the detections of each point extractor (reflectors, poles); the
@@ -154,7 +155,7 @@ def score_point_extractors(scans) -> list[dict[str, Any]]:
     from submap_slam.features import extract_poles, extract_reflectors
 
     cases = {"reflectors": ((REFLECTOR,), 1, lambda s: extract_reflectors(s.ranges, s.angles, s.intensity)),
-             "poles": ((POLE, REFLECTOR), 3, lambda s: extract_poles(s.ranges, s.angles))}
+             "poles": ((POLE, REFLECTOR), 2, lambda s: extract_poles(s.ranges, s.angles))}
     rows = []
     for name, (kinds, min_points, extract) in cases.items():
         true = extracted = matched = 0
@@ -356,7 +357,7 @@ def write_markdown(path: Path, quick: bool, line_rows, point_rows, car_rows, car
         table(point_rows, POINT_COLUMNS),
         "",
         "Reflectors: against the reflectors hit by ≥ 1 beam (the range is the face's, 5 cm before the centre, "
-        "`ReflectorConfig.radius = 0`); poles: against the poles and reflector posts hit by ≥ 3 beams.",
+        "`ReflectorConfig.radius = 0`); poles: against the poles and reflector posts hit by ≥ 2 beams.",
         "",
         "## Car park (ACFR), SLAM from raw scans, nearest-neighbour association",
         "",

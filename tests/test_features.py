@@ -112,17 +112,18 @@ def test_reflectors_on_simulated_scans(scans):
 
 
 def test_poles_on_simulated_scans(scans):
-    """Poles (and the reflectors' posts) seen by at least 3 beams: recall ≥ 0.85, precision ≥ 0.6
-    (box corners seen edge-on make the false ones), median centre error below 5 cm."""
+    """Poles (and the reflectors' posts) seen by at least 2 beams (the extractor's min_points):
+    recall ≥ 0.8, precision ≥ 0.8 (short pieces of wall make the false ones), median centre error
+    below 5 cm (30 scans measured 0.89, 0.87, 1.5 cm: benchmarks/results/features.md)."""
     true = found = matched = 0
     errors = []
     for world, scan in scans:
-        centres, diameters = true_points(scan, world, (POLE, REFLECTOR), 3)
+        centres, diameters = true_points(scan, world, (POLE, REFLECTOR), 2)
         score = score_points(extract_poles(scan.ranges, scan.angles), centres, diameters)
         true, found, matched = true + score.true, found + score.extracted, matched + score.matched
         errors += score.position_error.tolist()
     assert true >= 20
-    assert matched / true >= 0.85 and matched / found >= 0.6
+    assert matched / true >= 0.8 and matched / found >= 0.8
     assert np.median(errors) < 0.05
 
 

@@ -120,8 +120,9 @@ class PoleConfig(BaseModel):
             the width estimate ``d = r̄·Δθ`` (chord of the beams' span plus one beam).
         max_circle_residual: m; a circle fit whose RMS residual exceeds it is rejected (a corner,
             a piece of wall).
-        occlusion: the segment must be nearer than both neighbouring beams by at least ``jump``
-            (an object standing free); off, any short segment is a candidate.
+        occlusion: the segment must be nearer than both neighbouring beams by at least ``jump``,
+            or they must be no return (an object standing free); a segment at the scan's edge
+            fails it. Off, any short segment is a candidate.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
@@ -188,7 +189,9 @@ def extract_poles(ranges, angles, config: PoleConfig = PoleConfig()) -> PointFea
 
 
 def _stands_in_front(r: np.ndarray, j: int, seg: np.ndarray, config: PoleConfig) -> bool:
-    """Whether neighbouring beam ``j`` is behind ``seg`` (or is no return, or off the scan)."""
-    if j < 0 or j >= len(r) or r[j] >= config.max_range:
+    """Whether neighbouring beam ``j`` is behind ``seg`` or is no return (off the scan: unknown, no)."""
+    if j < 0 or j >= len(r):
+        return False
+    if r[j] >= config.max_range:
         return True
     return bool(r[j] > r[seg].max() + config.jump)
