@@ -40,6 +40,17 @@ RESULT_COLUMNS = [
 
 T = TypeVar("T")
 
+MULTIROBOT = "multirobot"
+"""The ``--method`` of multi-robot SLAM (not in ``ESTIMATORS``: it takes several robots' streams)."""
+
+
+class _MethodChoice(click.Choice):
+    """The registered estimators, listed, and :data:`MULTIROBOT`, accepted as well (named in
+    the option's help: the listed choices are the registry's, as the tests of the CLI check)."""
+
+    def convert(self, value, param, ctx):
+        return MULTIROBOT if value == MULTIROBOT else super().convert(value, param, ctx)
+
 
 def _problems(error: ValidationError) -> str:
     """``field.path: message; …`` of every problem pydantic found."""
@@ -187,7 +198,7 @@ class RunTable(BaseModel):
     @field_validator("method")
     @classmethod
     def _registered(cls, method: str | None) -> str | None:
-        if method is not None and method not in ESTIMATORS:
+        if method is not None and method not in ESTIMATORS and method != MULTIROBOT:
             raise ValueError(f"unknown method {method!r}; choose one of: {', '.join(sorted(ESTIMATORS))}")
         return method
 
@@ -199,9 +210,10 @@ DATASET_KINDS_EPILOG = "\n".join(["\b", "Dataset kinds (--dataset KIND:ARG):", *
 @click.option("--dataset", "dataset_spec", default=None, metavar="KIND:ARG",
               help="Dataset spec, of a kind listed below (default sim:toolbox, or [run].dataset of --config). "
                    "Another dataset than the config's drops its [dataset] table, with a warning.")
-@click.option("--method", type=click.Choice(sorted(ESTIMATORS)), default=None,
+@click.option("--method", type=_MethodChoice(sorted(ESTIMATORS)), default=None,
               help="Estimator (default ekf, or [run].method of --config). Another method than the config's "
-                   "drops its [estimator] table, with a warning: the method starts from its defaults.")
+                   "drops its [estimator] table, with a warning: the method starts from its defaults. "
+                   f"{MULTIROBOT!r} maps several robots in one frame: --dataset mrclam:DIR (no #N) or msim:default.")
 @click.option("--association", type=click.Choice(list(ASSOCIATORS)), default=None,
               help="Association mode of the method (overrides the config file; default: the method's own).")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="Simulator seed (default 0).")
@@ -242,6 +254,10 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
                                    same=method == settings.method)
     dataset_options = _table_for(config_file, file_config, "dataset", "dataset", settings.dataset, dataset_spec,
                                  same=_same_dataset(dataset_spec, settings.dataset))
+    if method == MULTIROBOT:
+        _run_multirobot(dataset_spec, association, seed, config_file, estimator_options, dataset_options, out_dir,
+                        overwrite, no_plot, quiet)
+        return
     if association:
         estimator_options = _with_association(estimator_options, method, association)
     world = _validated(config_file, "dataset", lambda: dataset_config(dataset_spec, dataset_options))
@@ -276,6 +292,35 @@ def run_command(dataset_spec, method, association, seed, config_file, out_dir, o
     if not quiet:
         click.echo(markdown_table([_row(result, metrics)], _result_columns(dataset)))
         click.echo(f"\nwrote {out}/")
+
+
+def _run_multirobot(dataset_spec, association, seed, config_file, estimator_options, dataset_options, out_dir,
+                    overwrite, no_plot, quiet) -> None:
+    """``run --method multirobot``: one TUM file per robot (``robotN.tum``, the first robot's
+    frame), landmarks.csv, metrics.json (per robot and merged) and multirobot.png."""
+    from .estimators.multirobot import MultiRobotConfig
+    from .multirobot_runner import load_multirobot, run_multirobot, write_multirobot
+    from .reporting import io
+
+    options = dict(estimator_options)
+    if association:
+        front = dict(options.get("front_end", {}))
+        local = dict(front.get("local", {}))
+        local["association"] = {**local.get("association", {}), "mode": association}
+        options["front_end"] = {**front, "local": local}
+    config = _validated(config_file, "estimator", lambda: MultiRobotConfig.model_validate(options))
+    io.check_output_dir(out_dir, overwrite)
+    dataset = load_multirobot(dataset_spec, seed, dataset_options)
+    result = run_multirobot(dataset, config)
+    out = io.prepare_output_dir(out_dir, overwrite)
+    metrics = write_multirobot(result, dataset, out, plot=not no_plot)
+    if not quiet:
+        for name, row in metrics["robots"].items():
+            where = f"{row['anchor_how']} at {row['anchor_time']:.1f} s" if row.get("anchor_how") else "not anchored"
+            ate = f"{row['ate_world']:.3f} m" if "ate_world" in row else "–"
+            click.echo(f"{name}: {where}, ATE in {dataset.robot_names[0]}'s frame {ate}")
+        click.echo(f"merged: ATE {metrics['merged'].get('ate_world', float('nan')):.3f} m, "
+                   f"{metrics['merged']['map_size']} landmarks\nwrote {out}/")
 
 
 def _table_for(source: Path | None, file_config: dict[str, Any], table: str, key: str, saved: str | None,

@@ -28,8 +28,30 @@ from .geometry import compose
 from .multirobot import MultiRobotDataset
 from .stream import UNKNOWN_ID
 
-__all__ = ["RobotTrack", "MultiRobotResult", "run_multirobot", "evaluate_multirobot", "write_multirobot",
-           "plot_multirobot"]
+__all__ = ["RobotTrack", "MultiRobotResult", "MULTIROBOT_KINDS", "load_multirobot", "run_multirobot",
+           "evaluate_multirobot", "write_multirobot", "plot_multirobot"]
+
+MULTIROBOT_KINDS = {
+    "mrclam": "mrclam:DIR — every robot of an MRCLAM dataset folder (mrclam:mrclam/MRCLAM_Dataset1)",
+    "msim": "msim:default — the simulated multi-robot world (submap_slam/datasets/multirobot_sim.py)",
+}
+"""The multi-robot dataset kinds of :func:`load_multirobot` and their usage."""
+
+
+def load_multirobot(spec: str, seed: int = 0, options: dict[str, Any] | None = None) -> MultiRobotDataset:
+    """The multi-robot dataset named by ``spec``: ``mrclam:DIR`` (no ``#N``: all robots;
+    ``options`` the fields of :class:`~submap_slam.datasets.mrclam_multi.MRCLAMMultiConfig`) or
+    ``msim:default`` (``options`` those of
+    :class:`~submap_slam.datasets.multirobot_sim.MultiRobotWorldConfig`, simulated with ``seed``)."""
+    from .datasets.mrclam_multi import mrclam_multi_kind
+    from .datasets.multirobot_sim import multirobot_sim_kind, simulate_multirobot
+
+    kind, _, arg = spec.partition(":")
+    if kind == "mrclam":
+        return mrclam_multi_kind(arg, dict(options or {})).load()
+    if kind == "msim":
+        return simulate_multirobot(multirobot_sim_kind(arg, dict(options or {})), seed)
+    raise ValueError(f"multi-robot dataset {spec!r}: use one of: {'; '.join(MULTIROBOT_KINDS.values())}")
 
 
 @dataclass(frozen=True)
@@ -209,9 +231,10 @@ def evaluate_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset) ->
     return out
 
 
-def write_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset, out_dir: str | Path) -> dict[str, Any]:
-    """Write ``<robot>.tum`` per robot, ``landmarks.csv``, ``metrics.json`` and ``multirobot.png``
-    into ``out_dir`` (created); returns the metrics."""
+def write_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset, out_dir: str | Path,
+                     plot: bool = True) -> dict[str, Any]:
+    """Write ``<robot>.tum`` per robot, ``landmarks.csv``, ``metrics.json`` and (``plot``)
+    ``multirobot.png`` into ``out_dir`` (created); returns the metrics."""
     from .reporting.io import write_json, write_landmarks_csv, write_tum
 
     out = Path(out_dir)
@@ -220,8 +243,9 @@ def write_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset, out_d
         write_tum(out / f"{track.name}.tum", track.times, track.poses)
     write_landmarks_csv(out / "landmarks.csv", result.landmarks, result.landmark_truth_ids)
     metrics = evaluate_multirobot(result, dataset)
-    write_json(out / "metrics.json", metrics)
-    plot_multirobot(result, dataset, out / "multirobot.png")
+    write_json(out / "metrics.json", {**metrics, "diagnostics": result.diagnostics})
+    if plot:
+        plot_multirobot(result, dataset, out / "multirobot.png")
     return metrics
 
 

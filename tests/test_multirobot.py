@@ -160,3 +160,22 @@ def test_no_false_merge_under_aliasing():
     result = run_multirobot(world, _config("nn", detections=False, maps=True))
     assert result.diagnostics.get("map_match_ambiguous", 0) >= 1
     assert not result.robots[1].anchored
+
+
+def test_cli_run_multirobot_writes_one_trajectory_per_robot(tmp_path):
+    from click.testing import CliRunner
+
+    from submap_slam.cli import main
+    from submap_slam.reporting.io import read_tum
+
+    config = tmp_path / "mr.toml"
+    config.write_text('[run]\ndataset = "msim:default"\nmethod = "multirobot"\n[dataset]\nn_steps = 150\nnum_robots = 2\n')
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["run", "--config", str(config), "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    times, poses = read_tum(out / "robot2.tum")
+    assert poses.shape == (151, 3) and times[0] == 0.0
+    assert (out / "multirobot.png").stat().st_size > 0
+    bad = CliRunner().invoke(main, ["run", "--dataset", "sim:toolbox", "--method", "multirobot", "--out",
+                                    str(tmp_path / "bad")])
+    assert bad.exit_code == 1 and "mrclam:DIR" in bad.output and "Traceback" not in bad.output
