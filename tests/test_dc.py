@@ -85,6 +85,12 @@ def test_tree_and_sequential_give_the_kalman_filter_on_a_linear_toy():
         pose, cov = est.current_pose()
         np.testing.assert_allclose(pose, ekf.ekf.pose, atol=1e-9)
         np.testing.assert_allclose(cov, ekf.ekf.pose_cov, atol=1e-9)
+    # the bases of the local maps are exact in both, so the paths put on them agree too
+    for a, b in zip(tree.trajectory(), seq.trajectory()):
+        assert a.shape[0] == len(steps) + 1
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    # and differ from the filtered path: a base is smoothed by the data after it
+    assert np.abs(tree.trajectory()[0][5:] - ekf.trajectory()[0][5:]).max() > 1e-3
 
 
 SEEDS = (0, 1, 2)
@@ -103,13 +109,12 @@ def monte_carlo():
 
 
 def test_known_mode_accuracy_is_within_a_factor_of_the_ekf(monte_carlo):
-    """The final map is the joined one, close to the EKF's (measured: landmark RMSE 0.9-1.2x);
-    the trajectory is filtered through the unjoined stack, without the information of maps not
-    yet joined, so it is worse than the EKF's (measured: ATE 1.5-6x, 2.3x on average over 5 seeds)."""
+    """The map is the joined one, the path each local path on its base in it (measured over
+    these 3 seeds: mean ATE 0.97x the EKF's filtered path, mean landmark RMSE 0.26x: the paper's claim, more precise than one EKF over the run)."""
     ate = {name: np.mean([e["ate"] for e, _ in runs]) for name, runs in monte_carlo.items()}
     lm = {name: np.mean([e["landmark_rmse"] for e, _ in runs]) for name, runs in monte_carlo.items()}
-    assert ate["dc"] < 3.0 * ate["ekf"]
-    assert lm["dc"] < 1.5 * lm["ekf"]
+    assert ate["dc"] < 1.5 * ate["ekf"]
+    assert lm["dc"] < lm["ekf"]
     assert all(e["landmarks"] == e["landmarks_matched"] for e, _ in monte_carlo["dc"])
 
 

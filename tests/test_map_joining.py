@@ -95,6 +95,37 @@ def test_linear_gaussian_join_equals_one_kalman_filter():
     np.testing.assert_allclose(P, P_ref, atol=1e-9)
 
 
+def test_a_kept_base_is_the_smoothed_pose_at_the_split():
+    """Linear toy again, with B's base kept: it equals the robot at the split cloned into the
+    one Kalman filter (a zero-noise copy of the robot's position, never observed again)."""
+    sensor, motion = CartesianSensor(0.1, 0.1, 6.0), TranslationModel()
+    steps = _linear_steps(seed=4, n_steps=20)
+    start_cov = np.diag([0.3, 0.2, 0.0])
+    whole = EKFSlam(np.zeros(3), start_cov)
+    _linear_run(whole, steps[:9], sensor, motion)
+    whole.augment(CartesianSensor(1e-12, 1e-12), np.zeros((1, 2)), np.array([999]))  # the clone
+    _linear_run(whole, steps[9:], sensor, motion)
+    a = EKFSlam(np.zeros(3), start_cov)
+    _linear_run(a, steps[:9], sensor, motion)
+    b = EKFSlam(np.zeros(3), np.zeros((3, 3)))
+    _linear_run(b, steps[9:], sensor, motion)
+    A, B = _as_map(a), _as_map(b)
+    joined, _ = join_maps(A, B, _pairs_by_label(A, B), base_label=7)
+    assert joined.pose_labels.tolist() == [7]
+    poses, covs = joined.stored_poses()
+    clone = whole.slot_of(999)
+    np.testing.assert_allclose(poses[0, :2], whole.landmarks()[clone], atol=1e-9)
+    np.testing.assert_allclose(covs[0, :2, :2], whole.landmark_covs(np.array([clone]))[0], atol=1e-9)
+    assert poses[0, 2] == 0.0 and covs[0, 2, 2] == 0.0
+    ref = _as_map(whole)
+    mask = ref.labels != 999
+    idx = np.concatenate([np.arange(3), (3 + 2 * np.flatnonzero(mask)[:, None] + np.arange(2)).reshape(-1)])
+    x, P = _sorted(StochasticMap(joined.x[:-3], joined.P[:-3, :-3], joined.labels))
+    x_ref, P_ref = _sorted(StochasticMap(ref.x[idx], ref.P[np.ix_(idx, idx)], ref.labels[mask]))
+    np.testing.assert_allclose(x, x_ref, atol=1e-9)
+    np.testing.assert_allclose(P, P_ref, atol=1e-9)
+
+
 def test_join_statistic_is_the_mahalanobis_distance_of_the_pairs():
     """Two one-feature maps, uncorrelated robot: d² is Δᵀ(Σ_a + R Σ_b Rᵀ + J P_r Jᵀ)⁻¹Δ by hand."""
     a = StochasticMap(np.array([1.0, 2.0, 0.5, 3.0, 4.0]), np.diag([0.1, 0.2, 0.01, 0.3, 0.4]), np.array([7]))
@@ -114,9 +145,9 @@ def test_join_statistic_is_the_mahalanobis_distance_of_the_pairs():
 def test_transform_jacobians_match_finite_differences():
     rng = np.random.default_rng(2)
     base = np.array([1.0, -2.0, 0.7])
-    x_b = np.concatenate([[0.5, 0.3, -0.4], rng.normal(0, 5, 8)])
-    J_base, rot = transform_map_jacobians(base, x_b)
-    J_local = block_diag(rot, 1.0, *[rot] * 4)
+    x_b = np.concatenate([[0.5, 0.3, -0.4], rng.normal(0, 5, 8), [2.0, -1.0, 2.5, -3.0, 1.0, -2.9]])  # 4 features, 2 poses
+    J_base, rot = transform_map_jacobians(base, x_b, 4)
+    J_local = block_diag(rot, 1.0, *[rot] * 4, rot, 1.0, rot, 1.0)
 
     def diff(f, x0, eps=1e-6):
         cols = []
@@ -124,12 +155,12 @@ def test_transform_jacobians_match_finite_differences():
             e = np.zeros(len(x0))
             e[i] = eps
             d = f(x0 + e) - f(x0 - e)
-            d[2] = wrap_angle(d[2])
+            d[[2, 13, 16]] = wrap_angle(d[[2, 13, 16]])
             cols.append(d / (2 * eps))
         return np.column_stack(cols)
 
-    np.testing.assert_allclose(J_base, diff(lambda p: transform_map(p, x_b), base), atol=1e-7)
-    np.testing.assert_allclose(J_local, diff(lambda x: transform_map(base, x), x_b), atol=1e-7)
+    np.testing.assert_allclose(J_base, diff(lambda p: transform_map(p, x_b, 4), base), atol=1e-7)
+    np.testing.assert_allclose(J_local, diff(lambda x: transform_map(base, x, 4), x_b), atol=1e-7)
 
 
 def test_bad_pairings_are_rejected_with_a_clear_error():

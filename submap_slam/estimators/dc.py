@@ -24,8 +24,10 @@ The stack's maps are independent (disjoint data, each from a zero-covariance bas
 robot's current global pose is the composition of their robot poses and the open local map's
 (:meth:`DCEstimator.current_pose`); :meth:`DCEstimator.global_map` joins a copy of the stack
 (the whole map with its full covariance; after every join in ``sequential`` mode it is the
-stack's only map). The trajectory is that filtered pose after each step (as the plain EKF's);
-``finalize`` joins everything left and the landmark map is the final map's.
+stack's only map). ``finalize`` joins everything left; the landmark map is the final map's. With
+``keep_bases`` (default) every join keeps B's base as a stored pose, so the final map holds the
+base of every local map, and the trajectory is each local map's filtered path composed with its
+base there; without, it is the filtered pose of every step (as the plain EKF's).
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ class DCConfig(BaseModel):
         closing: when a local map is closed (the submap estimator's policy and defaults: 30
             landmarks, 3° of heading σ, one sensor range of travel).
         schedule: ``tree`` (D&C) or ``sequential`` (each local map into the one global map).
+        keep_bases: keep the base of every local map in the joined maps (3 state numbers per
+            local map), so that ``finalize`` puts each local path on its base in the final map;
+            otherwise the trajectory is the filtered pose of every step.
         matcher: association between two maps without ids: ``jcbb`` or ``ccda``.
         jcbb: its settings.
         ccda: its settings.
@@ -69,6 +74,7 @@ class DCConfig(BaseModel):
     local: EKFConfig = Field(default_factory=EKFConfig)
     closing: ClosingPolicy = Field(default_factory=ClosingPolicy)
     schedule: Literal["tree", "sequential"] = "tree"
+    keep_bases: bool = True
     matcher: Literal["jcbb", "ccda"] = "jcbb"
     jcbb: JCBBMatchConfig = Field(default_factory=JCBBMatchConfig)
     ccda: CCDAConfig = Field(default_factory=CCDAConfig)
@@ -125,7 +131,8 @@ class DCEstimator(Estimator):
     def __init__(self, setup: EstimatorSetup, config=None):
         super().__init__(setup, config)
         self.known = self.association_mode == "known"
-        self._stack: list[tuple[StochasticMap, int]] = []  # (map, level), oldest first
+        self._stack: list[tuple[StochasticMap, int, int]] = []  # (map, level, its first local map), oldest first
+        self._paths: list[tuple[np.ndarray, np.ndarray]] = []  # per local map: its poses after pose 0, covariances
         self._prefix = (np.zeros(3), np.zeros((3, 3)))  # the stack's robot poses composed
         self._aliases: dict[int, int] = {}
         self._label_offset = 0
@@ -177,29 +184,32 @@ class DCEstimator(Estimator):
         m = StochasticMap(ekf.x.copy(), ekf.P.copy(), self._run_labels(ekf.labels.copy()))
         if not self.known:
             self._label_offset += local.labels_issued
+        poses, covs = local.trajectory()
+        self._paths.append((poses[1:], covs[1:]))
         self._local_maps += 1
-        self._push(m)
+        self._push(m, self._local_maps - 1)
         self._open(np.zeros(3), np.zeros((3, 3)))
 
-    def _push(self, m: StochasticMap) -> None:
-        self._stack.append((m, 0))
+    def _push(self, m: StochasticMap, index: int) -> None:
+        self._stack.append((m, 0, index))
         self._collapse(everything=self.config.schedule == "sequential")
 
     def _collapse(self, everything: bool) -> None:
         """Join the two maps on top of the stack while they have one level (or while there are
         two, if ``everything``); then recompute the composed pose of the stack."""
         while len(self._stack) >= 2 and (everything or self._stack[-1][1] == self._stack[-2][1]):
-            (b, level_b), (a, level_a) = self._stack.pop(), self._stack.pop()
-            self._stack.append((self._join(a, b), max(level_a, level_b) + 1))
+            (b, level_b, first_b), (a, level_a, first_a) = self._stack.pop(), self._stack.pop()
+            self._stack.append((self._join(a, b, first_b), max(level_a, level_b) + 1, first_a))
         self._global = None
         self._prefix = (np.zeros(3), np.zeros((3, 3)))
-        for s, _ in self._stack:
+        for s, _, _ in self._stack:
             self._prefix = compose_pose(*self._prefix, s.pose, s.pose_cov)
 
-    def _join(self, a: StochasticMap, b: StochasticMap, record: bool = True) -> StochasticMap:
+    def _join(self, a: StochasticMap, b: StochasticMap, first_b: int, record: bool = True) -> StochasticMap:
+        """Join ``b`` (whose first local map is number ``first_b``) into ``a``."""
         t0 = time.perf_counter()
         pairs = self._pairs(a, b)
-        joined, d2 = join_maps(a, b, pairs)
+        joined, d2 = join_maps(a, b, pairs, first_b if self.config.keep_bases else None)
         if record:
             for ia, ib in pairs.tolist():
                 if a.labels[ia] != b.labels[ib]:
@@ -225,14 +235,14 @@ class DCEstimator(Estimator):
         """The whole map so far with its full covariance, robot at its last closing (the stack
         joined, newest first, on a copy; cached until the stack changes)."""
         if self._global is None:
-            maps = [m for m, _ in self._stack]
+            maps = [(m, first) for m, _, first in self._stack]
             if not maps:
                 ekf = self.local.ekf
                 return StochasticMap(ekf.x.copy(), ekf.P.copy(), self._run_labels(ekf.labels.copy()))
             while len(maps) > 1:
-                b, a = maps.pop(), maps.pop()
-                maps.append(self._join(a, b, record=False))
-            self._global = maps[0]
+                (b, first_b), (a, first_a) = maps.pop(), maps.pop()
+                maps.append((self._join(a, b, first_b, record=False), first_a))
+            self._global = maps[0][0]
         return self._global
 
     def finalize(self) -> None:
@@ -240,6 +250,28 @@ class DCEstimator(Estimator):
         if self._steps or not self._stack:
             self._close()
         self._collapse(everything=True)
+        if self.config.keep_bases:
+            self._place_paths()
+
+    def _place_paths(self) -> None:
+        """The trajectory from the final map: each local map's filtered path composed with its
+        base there (the path taken as independent of the base: its covariance is the local one
+        carried through the composition, plus the base's)."""
+        final = self._stack[0][0]
+        bases, base_covs = final.stored_poses()
+        base_of = dict(zip(final.pose_labels.tolist(), zip(bases, base_covs)))
+        poses, covs = [self._poses[0]], [self._covs[0]]
+        for i, (path, path_covs) in enumerate(self._paths):
+            if i == 0:  # the first local map is in the world frame
+                poses.extend(path)
+                covs.extend(path_covs)
+                continue
+            base, base_cov = base_of[i]
+            for p, c in zip(path, path_covs):
+                pose, cov = compose_pose(base, base_cov, p, c)
+                poses.append(pose)
+                covs.append(0.5 * (cov + cov.T))
+        self._poses, self._covs = poses, covs
 
     # ------------------------------------------------------------------ results
     def final_labels(self, labels: np.ndarray) -> np.ndarray:
