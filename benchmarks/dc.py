@@ -10,6 +10,8 @@ known data association:
 - ``sequential``: ``runner.run("dc", dataset, {"local": {"association": {"mode": "known"}},
   "schedule": "sequential"})`` (each local map joined into the one global map);
 - ``dc``: the same with ``"schedule": "tree"`` (Divide and Conquer: joins in a binary tree);
+- ``dc, no bases``: dc with ``"keep_bases": False`` (the joined maps do not keep each local map's
+  base: 3 state numbers fewer per local map, and the trajectory is the filtered pose);
 - ``submap/joint``: ``runner.run("submap", dataset, {"local": {"association": {"mode": "known"}},
   "fusion": "joint"})`` (every other setting at its default: GTSAM submap joining, final batch,
   covariances and path smoothing).
@@ -55,6 +57,7 @@ METHODS: list[tuple[str, str, dict[str, Any]]] = [  # (label, registry name, con
     ("ekf", "ekf", KNOWN),
     ("sequential", "dc", {"local": KNOWN, "schedule": "sequential"}),
     ("dc", "dc", {"local": KNOWN, "schedule": "tree"}),
+    ("dc, no bases", "dc", {"local": KNOWN, "schedule": "tree", "keep_bases": False}),
     ("submap/joint", "submap", {"local": KNOWN, "fusion": "joint"}),
 ]
 
@@ -203,7 +206,8 @@ def write_markdown(path: Path, table: str, ratio_table: str, fits, info, setting
         "*worst step*: the longest `process` call (for dc and sequential a step that closed a local map and "
         "joined it, for submap/joint a closure with its iSAM2 update).",
         "- *ATE*: position RMSE after SE(2) alignment of the reported trajectory; dc and sequential report the "
-        "filtered pose (the stack of maps composed with the open local map), submap/joint the smoothed path. "
+        "path of each local map on its base in the final map (`dc, no bases`: the filtered pose, the stack of maps "
+        "composed with the open local map), submap/joint the smoothed path. "
         "*pose NEES*: mean over the steps of the robot's NEES (χ²₃: 3 when consistent); *landmark NEES*: mean "
         "over the final map's landmarks (χ²₂: 2).",
         f"- Time limit: {settings['timeout']:.0f} s per run; a method killed there, or predicted over it by its "
