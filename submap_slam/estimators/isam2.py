@@ -20,6 +20,12 @@ update.
   (``final_iterations``), then the covariances of every pose and landmark as the batch solver
   computes them (Marginals, iSAM2 with QR, then NaN, each with a warning in the diagnostics).
 
+Cartesian detections (Victoria Park's iSAM file) are compiled ``gtsam_unstable.DeltaFactor``
+factors by default (``cartesian_model="delta"``: the batch solver's error, without a Python call
+per linearisation); on that file the run is then 1.3–1.5× a hand-driven GTSAM iSAM2 with
+first-order ``BearingRangeFactor2D`` and at the batch optimum, where that approximation is up to
+0.46 m off (``benchmarks/isam2_reference.py``, ``docs/speed.md``).
+
 Association is by the dataset's landmark ids (``sees_landmark_ids`` is True); detections
 without an id are dropped and counted (``unknown_id_dropped``). Nearest-neighbour association
 against the iSAM2 estimate is not implemented.
@@ -71,10 +77,21 @@ class ISAM2Config(BaseModel):
         final_tolerance: m and rad: the iterations stop once no variable moves by more.
         anchor_sigma: m and rad, added in quadrature to the prior's standard deviations (as in
             the batch solver: with a zero ``initial_cov`` it anchors the world frame).
-        cartesian_factor_size: with a Cartesian sensor, at most this many detections per Python
-            factor (as in the batch solver); a group is also closed at every update.
-        covariances: compute every marginal covariance at :meth:`ISAM2Estimator.finalize`;
-            ``False`` leaves them NaN.
+        cartesian_model: with a :class:`~submap_slam.models.CartesianSensor`, how a detection
+            becomes a factor. ``"delta"`` (default): one compiled ``gtsam_unstable.DeltaFactor``
+            each, the exact error ``R(θ)ᵀ (l − p) − z`` of the batch solver. ``"bearing_range"``:
+            one built-in ``BearingRangeFactor2D`` each with the Cartesian noise propagated to
+            first order (:func:`~submap_slam.fusion.slam_factors.cartesian_bearing_range_factors`;
+            an approximation: on Victoria Park its optimum is up to 0.46 m, RMS 0.10 m, from the
+            exact one, and it is no faster). ``"python"``: the batch solver's grouped Python
+            factors (``cartesian_factor_size``): every relinearisation calls Python, 231 s on
+            Victoria Park against about 35 s for either compiled model.
+        cartesian_factor_size: with ``cartesian_model="python"``, at most this many detections
+            per Python factor (as in the batch solver); a group is also closed at every update.
+        covariances: compute every marginal covariance at :meth:`ISAM2Estimator.finalize`
+            (``gtsam.Marginals`` at the final estimate: 0.7 s of the run on Victoria Park, 7120
+            variables); ``False`` leaves them NaN. During the run no marginal is computed unless
+            :meth:`ISAM2Estimator.current_pose` is called.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -87,6 +104,7 @@ class ISAM2Config(BaseModel):
     final_iterations: int = Field(10, ge=0)
     final_tolerance: float = Field(1e-6, gt=0)
     anchor_sigma: float = Field(1e-6, gt=0)
+    cartesian_model: Literal["delta", "bearing_range", "python"] = "delta"
     cartesian_factor_size: int = Field(CARTESIAN_GROUP_SIZE, ge=1)
     covariances: bool = True
 
@@ -112,6 +130,7 @@ class ISAM2Estimator(BatchEstimator):
             factorization=cfg.factorization, relinearize_threshold=cfg.relinearize_threshold,
             relinearize_skip=cfg.relinearize_skip, wildfire_threshold=cfg.wildfire_threshold,
             anchor_sigma=cfg.anchor_sigma, cartesian_factor_size=cfg.cartesian_factor_size,
+            cartesian_model=cfg.cartesian_model,
         )
 
     @property

@@ -11,7 +11,10 @@ detections of known landmarks), and builds
   :class:`~submap_slam.models.RangeBearingSensor`; for a :class:`~submap_slam.models.CartesianSensor`
   (GTSAM's Python wrapper has no built-in pose-to-point factor) Python ``CustomFactor`` objects,
   each holding ``cartesian_factor_size`` consecutive detections, so that Python factors stay few
-  and large;
+  and large (``cartesian_model="python"``, the default); or one compiled
+  ``gtsam_unstable.DeltaFactor`` per detection, the same error (``"delta"``); or one built-in
+  ``BearingRangeFactor2D`` per detection with the noise propagated to first order
+  (``"bearing_range"``: an approximation, :func:`~.slam_factors.cartesian_bearing_range_factors`);
 * the initial values: dead reckoning for the poses, each landmark from its first sighting.
 
 The factors and their noise models are those of :mod:`~submap_slam.fusion.slam_factors`.
@@ -35,7 +38,8 @@ from scipy.stats import chi2
 from ..models import CartesianSensor, ObservationModel
 from .conversions import from_pose2, landmark_key, pose_cov_body_to_world, pose_key, to_pose2
 from .isam2_params import isam2_params
-from .slam_factors import CARTESIAN_GROUP_SIZE, detection_factors, odometry_factor, pose_prior_factor
+from .slam_factors import (CARTESIAN_GROUP_SIZE, CARTESIAN_MODELS, cartesian_detection_factors, detection_factors,
+                           odometry_factor, pose_prior_factor)
 
 __all__ = ["FullSlamEstimate", "FullSlamProblem"]
 
@@ -75,6 +79,9 @@ class FullSlamProblem:
         initial_cov: ``(3, 3)`` its world-frame covariance (zero: anchored).
         anchor_sigma: m and rad, added in quadrature to the prior's standard deviations.
         cartesian_factor_size: with a Cartesian sensor, detections (whole steps) per Python factor.
+        cartesian_model: with a Cartesian sensor, ``"python"`` (grouped Python factors of the
+            point in the robot frame), ``"delta"`` (the same error, compiled, one factor per
+            detection) or ``"bearing_range"`` (built-in factors, first-order noise).
 
     Attributes:
         graph: the ``gtsam.NonlinearFactorGraph``; a step's first factor is its odometry.
@@ -84,9 +91,14 @@ class FullSlamProblem:
     """
 
     def __init__(self, sensor: ObservationModel, initial_pose: np.ndarray, initial_cov: np.ndarray,
-                 anchor_sigma: float = 1e-6, cartesian_factor_size: int = CARTESIAN_GROUP_SIZE):
+                 anchor_sigma: float = 1e-6, cartesian_factor_size: int = CARTESIAN_GROUP_SIZE,
+                 cartesian_model: Literal["python", "delta", "bearing_range"] = "python"):
+        if cartesian_model != "python" and cartesian_model not in CARTESIAN_MODELS:
+            raise ValueError(f"unknown cartesian_model {cartesian_model!r}; choose python, {', '.join(CARTESIAN_MODELS)}")
         self.sensor = sensor
-        self.cartesian = isinstance(sensor, CartesianSensor)
+        cartesian = isinstance(sensor, CartesianSensor)
+        self._grouped_cartesian = cartesian and cartesian_model == "python"
+        self._cartesian_model = cartesian_model if cartesian and not self._grouped_cartesian else None
         self.cartesian_factor_size = cartesian_factor_size
         self.graph = gtsam.NonlinearFactorGraph()
         self.initial = gtsam.Values()
@@ -151,12 +163,17 @@ class FullSlamProblem:
                     self._landmark_ids.add(lid)
                     new.append((lid, zi))
                     self.initial.insert(landmark_key(lid), self.sensor.inverse(pose, zi)[0])
-            if self.cartesian:
+            if self._grouped_cartesian:
                 self._cartesian_buffer.extend((xk, landmark_key(lid), zi) for zi, lid in zip(z, ids.tolist()))
                 if len(self._cartesian_buffer) >= self.cartesian_factor_size:
                     self._flush_cartesian()
             else:
-                for factor in detection_factors(self.sensor, [xk] * len(ids), [landmark_key(lid) for lid in ids.tolist()], z):
+                keys = [xk] * len(ids), [landmark_key(lid) for lid in ids.tolist()]
+                if self._cartesian_model is not None:
+                    factors = cartesian_detection_factors(self._cartesian_model, self.sensor, *keys, z)
+                else:
+                    factors = detection_factors(self.sensor, *keys, z)
+                for factor in factors:
                     self.graph.add(factor)
         self._step_factors.append(self.graph.size())
 

@@ -37,7 +37,7 @@ class ISAM2FullSlam(FullSlamProblem):
     """The full problem solved incrementally by iSAM2 (see the module docstring).
 
     Args:
-        sensor, initial_pose, initial_cov, anchor_sigma, cartesian_factor_size: as for
+        sensor, initial_pose, initial_cov, anchor_sigma, cartesian_factor_size, cartesian_model: as for
             :class:`~submap_slam.fusion.batch.FullSlamProblem`.
         factorization: iSAM2's linear solver, ``"qr"`` or ``"cholesky"``.
         relinearize_threshold: iSAM2 relinearises a variable whose delta (m, rad) exceeds this.
@@ -52,8 +52,8 @@ class ISAM2FullSlam(FullSlamProblem):
     def __init__(self, sensor: ObservationModel, initial_pose: np.ndarray, initial_cov: np.ndarray, *,
                  factorization: str = "qr", relinearize_threshold: float = 0.1, relinearize_skip: int = 10,
                  wildfire_threshold: float = 0.001, anchor_sigma: float = 1e-6,
-                 cartesian_factor_size: int = CARTESIAN_GROUP_SIZE):
-        super().__init__(sensor, initial_pose, initial_cov, anchor_sigma, cartesian_factor_size)
+                 cartesian_factor_size: int = CARTESIAN_GROUP_SIZE, cartesian_model: str = "delta"):
+        super().__init__(sensor, initial_pose, initial_cov, anchor_sigma, cartesian_factor_size, cartesian_model)
         self.factorization = factorization
         self.isam = gtsam.ISAM2(isam2_params(factorization, relinearize_threshold, relinearize_skip, wildfire_threshold))
         self.updates = 0

@@ -11,7 +11,12 @@ of them minimise the same objective with the same noise models:
   ``BearingRangeFactor2D`` per detection of a :class:`~submap_slam.models.RangeBearingSensor`,
   one :func:`cartesian_factor` for all detections of a :class:`~submap_slam.models.CartesianSensor`
   (callers give it consecutive scans of about :data:`CARTESIAN_GROUP_SIZE` detections);
-  their noise is :func:`measurement_noise`.
+  their noise is :func:`measurement_noise`;
+* :func:`cartesian_delta_factors`: the same exact Cartesian error, one compiled
+  ``gtsam_unstable.DeltaFactor`` per detection (shipped in the ``gtsam`` wheel), for solvers that
+  relinearise often (iSAM2), where every call of a Python factor costs;
+* :func:`cartesian_bearing_range_factors`: Cartesian detections as built-in ``BearingRangeFactor2D``
+  with the Cartesian noise propagated to first order (an approximation, see there).
 
 Noise models all come from :func:`~.conversions.gaussian`: the step covariances regularised
 (from ``(v, ω)`` controls they are rank 2), the sensor's ``R`` and the prior exact (full
@@ -23,12 +28,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import gtsam
+import gtsam_unstable
 import numpy as np
 
 from ..models import CartesianSensor
 from .conversions import gaussian, pose_cov_world_to_body, to_pose2
 
-__all__ = ["CARTESIAN_GROUP_SIZE", "pose_prior_factor", "odometry_factor", "measurement_noise", "detection_factors", "cartesian_factor"]
+__all__ = ["CARTESIAN_GROUP_SIZE", "MIN_BEARING_RANGE", "pose_prior_factor", "odometry_factor", "measurement_noise",
+           "detection_factors", "cartesian_factor", "cartesian_delta_factors", "cartesian_bearing_range_factors",
+           "CARTESIAN_MODELS", "cartesian_detection_factors"]
 
 CARTESIAN_GROUP_SIZE = 32
 """Detections (whole scans, consecutive) per Cartesian factor where the caller has no setting of its
@@ -36,6 +44,11 @@ own. Each call of a Python factor has a fixed cost whatever its size (numpy over
 for one detection on a busy 2-core machine; inside GTSAM's optimisers also a copy of all the
 values), so few large factors are cheaper than one per detection; a group densely couples its
 poses and landmarks in the elimination, which stays cheap for groups of tens of detections."""
+
+
+MIN_BEARING_RANGE = 1e-3
+"""m: a Cartesian detection closer to the robot than this keeps the exact Cartesian factor in
+:func:`cartesian_bearing_range_factors` (its bearing is undefined at the robot)."""
 
 
 def pose_prior_factor(key: int, pose: np.ndarray, cov_world: np.ndarray, anchor_sigma: float) -> gtsam.PriorFactorPose2:
@@ -130,3 +143,74 @@ def cartesian_factor(
         return q.reshape(-1) - z_flat
 
     return gtsam.CustomFactor(noise, keys, error)
+
+
+def cartesian_bearing_range_factors(
+    sensor: CartesianSensor, pose_keys: Sequence[int], landmark_keys: Sequence[int], z: np.ndarray
+) -> list[gtsam.NonlinearFactor]:
+    """Cartesian detections ``z`` ``(n, 2)`` ([x, y] m, robot frame) as one built-in
+    ``BearingRangeFactor2D`` each: bearing ``atan2(y, x)``, range ``hypot(x, y)``, noise
+    ``J R Jᵀ`` with ``J = ∂(bearing, range)/∂(x, y) = [[−y/r², x/r²], [x/r, y/r]]`` at the
+    measurement (for an isotropic ``R = σ² I``: σ_bearing = σ/r rad, σ_range = σ m, uncorrelated).
+
+    This is the Cartesian likelihood to first order around the measurement, not the same
+    objective: its optimum differs from the exact one of :func:`cartesian_factor` by a fraction
+    of the sensor noise, most where detections are close (σ/r large). Victoria Park (σ = 0.63 m,
+    ``benchmarks/isam2_reference.py``): poses up to 0.46 m (RMS 0.10 m) from the exact optimum.
+    Detections closer than :data:`MIN_BEARING_RANGE` keep the exact factor (one
+    :func:`cartesian_factor` for all of them).
+    """
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    x, y = z[:, 0], z[:, 1]
+    r = np.hypot(x, y)
+    far = r >= MIN_BEARING_RANGE
+    R = np.asarray(sensor.R, dtype=float)
+    factors: list[gtsam.NonlinearFactor] = []
+    near = np.flatnonzero(~far)
+    if len(near):
+        factors.append(cartesian_factor([pose_keys[i] for i in near], [landmark_keys[i] for i in near], z[near],
+                                        measurement_noise(sensor, len(near))))
+    idx = np.flatnonzero(far)
+    J = np.empty((len(idx), 2, 2))
+    r2 = r[idx] ** 2
+    J[:, 0, 0], J[:, 0, 1] = -y[idx] / r2, x[idx] / r2
+    J[:, 1, 0], J[:, 1, 1] = x[idx] / r[idx], y[idx] / r[idx]
+    covs = J @ R @ np.swapaxes(J, 1, 2)
+    isotropic = R[0, 1] == 0.0 and R[0, 0] == R[1, 1]
+    bearings = np.arctan2(y[idx], x[idx])
+    for n, i in enumerate(idx.tolist()):
+        noise = (gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(covs[n]))) if isotropic
+                 else gaussian(covs[n], regularisation=0.0))
+        factors.append(gtsam.BearingRangeFactor2D(int(pose_keys[i]), int(landmark_keys[i]),
+                                                  gtsam.Rot2.fromAngle(float(bearings[n])), float(r[i]), noise))
+    return factors
+
+
+def cartesian_delta_factors(
+    sensor: CartesianSensor, pose_keys: Sequence[int], landmark_keys: Sequence[int], z: np.ndarray
+) -> list[gtsam.NonlinearFactor]:
+    """Cartesian detections ``z`` ``(n, 2)`` ([x, y] m, robot frame) as one compiled
+    ``gtsam_unstable.DeltaFactor`` each: error ``R(θ)ᵀ (l − p) − z_i`` (``Pose2.transformTo``),
+    noise the sensor's ``R`` — the objective of :func:`cartesian_factor`, without Python calls."""
+    noise = measurement_noise(sensor)
+    return [gtsam_unstable.DeltaFactor(int(p), int(lm), zi, noise)
+            for p, lm, zi in zip(pose_keys, landmark_keys, np.asarray(z, dtype=float).reshape(-1, 2))]
+
+
+CARTESIAN_MODELS = {"delta": cartesian_delta_factors, "bearing_range": cartesian_bearing_range_factors}
+"""How :func:`cartesian_detection_factors` writes Cartesian detections: ``"delta"`` exact and
+compiled, ``"bearing_range"`` built-in with first-order noise. (``"python"``, the grouped
+:func:`cartesian_factor`, is built by callers that group scans, e.g. :mod:`.batch`.)"""
+
+
+def cartesian_detection_factors(
+    model: str, sensor: CartesianSensor, pose_keys: Sequence[int], landmark_keys: Sequence[int], z: np.ndarray
+) -> list[gtsam.NonlinearFactor]:
+    """Factors of Cartesian detections in one of the :data:`CARTESIAN_MODELS`.
+
+    Raises:
+        ValueError: an unknown model.
+    """
+    if model not in CARTESIAN_MODELS:
+        raise ValueError(f"unknown Cartesian factor model {model!r}; choose one of: {', '.join(CARTESIAN_MODELS)}")
+    return CARTESIAN_MODELS[model](sensor, pose_keys, landmark_keys, z)
