@@ -195,3 +195,28 @@ def test_near_returns_every_landmark_within_the_radius():
         got = set(slots[i, valid[i]].tolist())
         assert set(inside.tolist()) <= got
         assert len(got) < n  # the boxes did exclude something
+
+
+@pytest.mark.parametrize("name", METHODS)
+def test_nn_mode_reads_no_landmark_id(name):
+    """The same steps with and without their ids give the same run in ``nn`` mode."""
+    world = _small_world()
+    runs = []
+    for hide in (False, True):
+        est = make_estimator(name, EstimatorSetup.from_dataset(world), {"particles": 8})
+        labels = [est.process(s.without_ids() if hide else s) for s in world.steps[:60]]
+        runs.append((np.concatenate(labels), est.current_pose()[0]))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_known_mode_leaves_clutter_unlabelled():
+    sensor = RangeBearingSensor()
+    motion, steps, _ = _drive(sensor, 5, seed=0, noise=False)
+    obs = steps[0].observations
+    steps[0] = Step(steps[0].time, steps[0].dt, steps[0].control,
+                    Observations(obs.range, obs.bearing, np.array([0, -1, 2, 3])))
+    est = make_estimator("fastslam1", EstimatorSetup(motion, sensor, np.zeros(3), np.zeros((3, 3))),
+                         {"particles": 3, "association": {"mode": "known"}})
+    np.testing.assert_array_equal(est.process(steps[0]), [0, -1, 2, 3])
+    np.testing.assert_array_equal(est.process(steps[1]), [0, 1, 2, 3])
