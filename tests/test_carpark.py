@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 import scipy.io
@@ -17,6 +18,7 @@ from submap_slam.datasets.carpark import BEAM_ANGLES, CarparkDataset, read_carpa
 from submap_slam.datasets.parsing import DataFileError
 from submap_slam.evaluation import evaluate
 from submap_slam.evaluation.metrics import reference_ate
+from submap_slam.reporting.plot import plot_results
 from submap_slam.runner import run
 
 
@@ -45,14 +47,32 @@ def test_the_dataset_has_reflector_detections_gps_and_beacons(carpark):
     assert len(carpark.scan_lines) == len(carpark.scan_times) and sum(len(l) for l in carpark.scan_lines) > 500
 
 
-def test_ekf_nn_maps_the_beacons(carpark):
+@pytest.fixture(scope="module")
+def ekf_nn(carpark):
+    return run("ekf", carpark, {"association": {"mode": "nn"}})
+
+
+def test_ekf_nn_maps_the_beacons(carpark, ekf_nn):
     """Measured at the defaults (docs/features.md): 15 of 15 beacons within 0.11 m after the
     map's own alignment, the path 0.77 m RMS from the GPS; the bounds leave room."""
-    result = run("ekf", carpark, {"association": {"mode": "nn"}})
+    result = ekf_nn
     gps = reference_ate(result.times, result.poses, carpark.reference.times, carpark.reference.xy)
     score = score_beacons(result.landmarks.xy, carpark.beacons, gps.alignment)
     assert score["matched"] >= 14 and score["rms_aligned"] < 0.2
     assert evaluate(result, carpark)["ate_reference"] < 1.2
+
+
+def test_the_map_figure_draws_the_walls_and_the_beacons(carpark, ekf_nn):
+    from matplotlib.collections import LineCollection, PathCollection
+
+    fig = plot_results(carpark, [ekf_nn])
+    ax = fig.axes[0]
+    walls = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert any(len(c.get_segments()) == sum(len(lines) for lines in carpark.scan_lines) for c in walls)
+    stars = [c for c in ax.collections if isinstance(c, PathCollection) and c.get_label() == "surveyed beacons"]
+    assert len(stars) == 1
+    np.testing.assert_allclose(stars[0].get_offsets(), carpark.beacons)
+    plt.close(fig)
 
 
 def test_score_beacons_by_hand():

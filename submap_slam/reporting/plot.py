@@ -29,7 +29,8 @@ if TYPE_CHECKING:
     from ..runner import Result
     from ..stream import Dataset
 
-__all__ = ["plot_trajectory", "plot_landmarks", "plot_covariance_ellipses", "plot_submap_graph", "plot_results"]
+__all__ = ["plot_trajectory", "plot_landmarks", "plot_covariance_ellipses", "plot_submap_graph", "plot_scan_lines",
+           "plot_results"]
 
 ARROW_FRACTION = 0.04
 """Submap frame arrows are this fraction of the map's larger side long."""
@@ -187,6 +188,31 @@ class _Glyphs:
     arrow: float
 
 
+def plot_scan_lines(ax: "Axes", poses: np.ndarray, scan_lines, **style) -> "Axes":
+    """Draw the line segments of scans (walls) in the world frame: ``scan_lines[i].endpoints``
+    (``(k, 2, 2)`` m, sensor frame, e.g. :class:`~submap_slam.features.LineFeatures`) placed by
+    ``poses[i]`` (``(m, 3)``, the sensor's pose at scan ``i``), as one ``LineCollection``."""
+    segments = [transform_points(pose, lines.endpoints.reshape(-1, 2)).reshape(-1, 2, 2)
+                for pose, lines in zip(poses, scan_lines) if len(lines.endpoints)]
+    if segments:
+        ax.add_collection(LineCollection(np.concatenate(segments), **{"colors": "0.35", "linewidths": 0.4,
+                                                                      "alpha": 0.4, **style}))
+    return ax
+
+
+def _draw_scan_features(ax: "Axes", dataset: "Dataset", panel: _Panel) -> None:
+    """The walls of a dataset that keeps its scans' lines (``scan_lines`` at ``scan_times``, the car
+    park's), placed by the estimate's nearest pose, and its surveyed ``beacons`` (the reference's frame)."""
+    lines, times = getattr(dataset, "scan_lines", ()), getattr(dataset, "scan_times", None)
+    if lines and times is not None:
+        nearest = np.clip(np.searchsorted(panel.result.times, times), 0, len(panel.result.times) - 1)
+        plot_scan_lines(ax, panel.poses(panel.result.poses[nearest]), lines, zorder=0.5)
+        ax.plot([], [], color="0.35", lw=0.8, alpha=0.6, label="scan lines (walls)")
+    beacons = getattr(dataset, "beacons", None)
+    if beacons is not None and dataset.truth is None:
+        plot_landmarks(ax, beacons, marker="*", c="k", s=60, lw=0, zorder=2.5, label="surveyed beacons")
+
+
 def _draw_panel(ax: "Axes", dataset: "Dataset", panel: _Panel, odometry: np.ndarray | None, glyphs: _Glyphs) -> None:
     """Draw one result, moved into the figure's frame, over the truth and the reference."""
     result, truth, ref = panel.result, dataset.truth, dataset.reference
@@ -197,6 +223,7 @@ def _draw_panel(ax: "Axes", dataset: "Dataset", panel: _Panel, odometry: np.ndar
         plot_landmarks(ax, truth.landmarks, marker="+", c="0.45", s=glyphs.marker, lw=0.8, zorder=1,
                        label="true landmarks")
         plot_trajectory(ax, truth.poses, color="0.55", lw=3.0, alpha=0.6, zorder=1.5, label="truth")
+    _draw_scan_features(ax, dataset, panel)
     if odometry is not None:
         plot_trajectory(ax, panel.poses(odometry), color="tab:orange", lw=0.8, ls="--", zorder=2, label="odometry")
     aligned = f", aligned to {panel.aligned_to}" if panel.aligned_to else ""
