@@ -41,8 +41,16 @@ from typing import Any
 
 import numpy as np
 
-from submap_slam.bench import benchmark_parser, cpus_line, default_text, load_average, load_text, machine_info
-from submap_slam.bench import versions_text, write_json
+from submap_slam.bench import (
+    benchmark_parser,
+    cpus_line,
+    default_text,
+    load_average,
+    load_text,
+    machine_info,
+    versions_text,
+    write_json,
+)
 
 SCANS, QUICK_SCANS = 100, 10
 CARPARK_RUNS = (("ekf", "reflectors"), ("submap", "reflectors"), ("ekf", "poles"), ("submap", "poles"))
@@ -151,7 +159,12 @@ def score_line_extractors(scans) -> list[dict[str, Any]]:
 
 
 def score_point_extractors(scans) -> list[dict[str, Any]]:
-    from submap_slam.datasets.laser_sim import POLE, REFLECTOR, score_points, true_points
+    from submap_slam.datasets.laser_sim import (
+        POLE,
+        REFLECTOR,
+        score_points,
+        true_points,
+    )
     from submap_slam.features import extract_poles, extract_reflectors
 
     cases = {"reflectors": ((REFLECTOR,), 1, lambda s: extract_reflectors(s.ranges, s.angles, s.intensity)),
@@ -252,9 +265,14 @@ def plot(path: Path, scans, kept) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from submap_slam.datasets.carpark import BEAM_ANGLES, read_carpark
     from submap_slam.datasets import find_data
-    from submap_slam.features import LineConfig, extract_poles, extract_reflectors, split_and_merge
+    from submap_slam.datasets.carpark import BEAM_ANGLES, read_carpark
+    from submap_slam.features import (
+        LineConfig,
+        extract_poles,
+        extract_reflectors,
+        split_and_merge,
+    )
     from submap_slam.geometry import compose, transform_points
 
     fig, axes = plt.subplots(1, 3, figsize=(18, 6.2))

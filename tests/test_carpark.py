@@ -14,7 +14,12 @@ from click.testing import CliRunner
 
 from submap_slam.cli import main
 from submap_slam.datasets import load_dataset
-from submap_slam.datasets.carpark import BEAM_ANGLES, CarparkDataset, read_carpark, score_beacons
+from submap_slam.datasets.carpark import (
+    BEAM_ANGLES,
+    CarparkDataset,
+    read_carpark,
+    score_beacons,
+)
 from submap_slam.datasets.parsing import DataFileError
 from submap_slam.evaluation import evaluate
 from submap_slam.evaluation.metrics import reference_ate

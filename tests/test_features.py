@@ -9,11 +9,27 @@ import pytest
 from pydantic import ValidationError
 
 from submap_slam.datasets.laser_sim import (
-    POLE, REFLECTOR, LaserConfig, LaserWorld, room_world, score_lines, score_points, simulate_scan, true_points,
+    POLE,
+    REFLECTOR,
+    LaserConfig,
+    LaserWorld,
+    room_world,
+    score_lines,
+    score_points,
+    simulate_scan,
+    true_points,
 )
 from submap_slam.features import (
-    LINE_EXTRACTORS, LineConfig, PoleConfig, ReflectorConfig, extract_poles, extract_reflectors, fit_circle,
-    fit_line_tls, point_covariances, tls_line,
+    LINE_EXTRACTORS,
+    LineConfig,
+    PoleConfig,
+    ReflectorConfig,
+    extract_poles,
+    extract_reflectors,
+    fit_circle,
+    fit_line_tls,
+    point_covariances,
+    tls_line,
 )
 
 LASER = LaserConfig(sigma_range=0.01, dropout=0.02)
@@ -64,7 +80,7 @@ def test_tls_covariance_matches_monte_carlo():
     empirical = np.cov(np.array(samples).T)
     # 3000 samples: a variance is known to about ±2.6 % (1σ); allow 10 %
     np.testing.assert_allclose(np.diag(empirical), np.diag(predicted), rtol=0.10)
-    corr = lambda c: c[0, 1] / math.sqrt(c[0, 0] * c[1, 1])  # noqa: E731
+    corr = lambda c: c[0, 1] / math.sqrt(c[0, 0] * c[1, 1])
     assert abs(corr(empirical) - corr(predicted)) < 0.05
     assert abs(corr(predicted)) > 0.3  # the case has a real correlation to get right
 

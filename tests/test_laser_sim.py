@@ -9,7 +9,16 @@ import pytest
 from pydantic import ValidationError
 
 from submap_slam.datasets.laser_sim import (
-    NO_HIT, POLE, REFLECTOR, WALL, LaserConfig, LaserWorld, cast, room_world, simulate_scan, true_walls,
+    NO_HIT,
+    POLE,
+    REFLECTOR,
+    WALL,
+    LaserConfig,
+    LaserWorld,
+    cast,
+    room_world,
+    simulate_scan,
+    true_walls,
 )
 
 EMPTY = np.zeros((0, 3))
@@ -62,7 +71,7 @@ def test_room_world_is_reproducible_and_its_walls_are_seen():
     np.testing.assert_array_equal(a.walls, b.walls)
     assert a.walls.shape == (4 + 4 * 4, 2, 2) and a.poles.shape == (8, 3) and a.reflectors.shape == (6, 3)
     scan = simulate_scan(a, np.zeros(3), LaserConfig(angle_min=-math.pi, angle_max=math.pi - 1e-9), np.random.default_rng(0))
-    rows, rho, alpha = true_walls(scan, a, 8)
+    rows, rho, _ = true_walls(scan, a, 8)
     assert set(range(4)) <= set(rows.tolist())  # all four room walls from the centre
     # the room's walls are 10 m from the origin in the sensor frame at pose 0
     np.testing.assert_allclose(rho[np.isin(rows, range(4))], 10.0)

@@ -49,8 +49,15 @@ import numpy as np
 import scipy.io
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..features import LINE_EXTRACTORS, LineConfig, LineFeatures, PoleConfig, ReflectorConfig
-from ..features import extract_poles, extract_reflectors
+from ..features import (
+    LINE_EXTRACTORS,
+    LineConfig,
+    LineFeatures,
+    PoleConfig,
+    ReflectorConfig,
+    extract_poles,
+    extract_reflectors,
+)
 from ..geometry import align_se2, transform_points
 from ..models import AckermannLaserModel, RangeBearingSensor
 from ..stream import UNKNOWN_ID, Dataset, Observations, PositionReference, Step

@@ -99,7 +99,7 @@ def _segment_hits(origin: np.ndarray, d: np.ndarray, walls: np.ndarray) -> np.nd
         return np.full((len(d), 0), np.inf)
     a, e = walls[:, 0], walls[:, 1] - walls[:, 0]  # (w, 2)
     ao = a - origin
-    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]  # noqa: E731
+    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
     denom = cross(d[:, None, :], e[None, :, :])  # (n, w)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = cross(ao[None, :, :], e[None, :, :]) / denom  # along the ray

@@ -7,8 +7,23 @@ numpy, scipy, pydantic and :mod:`submap_slam.geometry`.
 """
 
 from .fitting import LineFit, fit_circle, fit_line_tls, point_line_distance, tls_line
-from .lines import LINE_EXTRACTORS, LineConfig, LineFeatures, hough, incremental, ransac, split_and_merge
-from .points import PointFeatures, PoleConfig, ReflectorConfig, extract_poles, extract_reflectors, segment_by_jumps
+from .lines import (
+    LINE_EXTRACTORS,
+    LineConfig,
+    LineFeatures,
+    hough,
+    incremental,
+    ransac,
+    split_and_merge,
+)
+from .points import (
+    PointFeatures,
+    PoleConfig,
+    ReflectorConfig,
+    extract_poles,
+    extract_reflectors,
+    segment_by_jumps,
+)
 from .scan import check_scan, point_covariances, scan_points
 
 __all__ = [
