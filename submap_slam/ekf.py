@@ -9,8 +9,12 @@ Storage grows by doubling, so augmenting is amortised O(n) and never copies the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dtrtri as _trtri
 
 from .geometry import wrap_angle
 from .models import MotionModel, ObservationModel
@@ -19,6 +23,9 @@ __all__ = ["EKFSlam"]
 
 ROBOT_DIM = 3
 _UPDATE_BLOCK = 256  # rows of P per block of the covariance update
+_DENSE_H_MAX = 256  # state size up to which the update builds H densely (benchmarks/local_step.py)
+_PAIR = np.arange(2)
+_ROBOT_IDX = np.arange(ROBOT_DIM)
 
 
 class EKFSlam:
@@ -76,6 +83,11 @@ class EKFSlam:
     def slot_of(self, label: int) -> int | None:
         return self._slot_of_label.get(int(label))
 
+    def slots_of(self, labels: np.ndarray) -> np.ndarray:
+        """``(k,)`` slot of each of ``labels (k,)``, ``-1`` where no landmark has that label."""
+        get = self._slot_of_label.get
+        return np.array([get(label, -1) for label in np.asarray(labels).tolist()], dtype=np.int64)
+
     def landmarks(self) -> np.ndarray:
         """``(n, 2)`` landmark positions (a copy)."""
         return self._x[3 : self.dim].reshape(-1, 2).copy()
@@ -103,11 +115,11 @@ class EKFSlam:
         G, V = motion.jacobians(x_r, u, dt)
         self._x[:3] = motion.predict(x_r, u, dt)
         P = self._P
-        P_rr = G @ P[:3, :3] @ G.T + V @ Q @ V.T
+        rows = G @ P[:3, :d]  # (3, d): G P_rr and G P_rm
+        P_rr = rows[:, :3] @ G.T + V @ Q @ V.T
+        P[:3, :d] = rows
+        P[3:d, :3] = rows[:, 3:].T
         P[:3, :3] = 0.5 * (P_rr + P_rr.T)
-        if d > ROBOT_DIM:
-            P[:3, 3:d] = G @ P[:3, 3:d]
-            P[3:d, :3] = P[:3, 3:d].T
 
     def predicted_observations(
         self, sensor: ObservationModel, slots: np.ndarray
@@ -115,27 +127,31 @@ class EKFSlam:
         """Predicted measurements of landmarks ``slots`` and their innovation covariances.
 
         Returns ``(z_hat (m, 2), S (m, 2, 2), H_pose (m, 2, 3), H_landmark (m, 2, 2))`` where
-        ``S = H P Hᵀ + R`` uses the robot, landmark and cross blocks of ``P``.
+        ``S = H P₅ Hᵀ + R`` with ``P₅`` the 5×5 block of ``P`` at the robot and the landmark.
         """
         slots = np.asarray(slots, dtype=np.int64)
-        pose = self._x[:3]
-        lm = self._x[ROBOT_DIM + 2 * slots[:, None] + np.arange(2)]
-        z_hat = sensor.observe(pose, lm)
-        H_p, H_l = sensor.jacobians(pose, lm)
-        P_rr = self._P[:3, :3]
-        P_rl = self.robot_landmark_covs(slots)
-        P_ll = self.landmark_covs(slots)
-        cross = H_p @ P_rl @ np.swapaxes(H_l, 1, 2)
-        S = H_p @ P_rr @ np.swapaxes(H_p, 1, 2) + cross + np.swapaxes(cross, 1, 2)
-        S += H_l @ P_ll @ np.swapaxes(H_l, 1, 2) + sensor.R
-        return z_hat, S, H_p, H_l
+        idx = np.empty((len(slots), 5), dtype=np.int64)
+        idx[:, :3] = _ROBOT_IDX
+        idx[:, 3:] = (ROBOT_DIM + 2 * slots)[:, None] + _PAIR
+        z_hat, H = sensor.linearise(self._x[:3], self._x[idx[:, 3:]])
+        P5 = self._P[idx[:, :, None], idx[:, None, :]]  # (m, 5, 5)
+        S = H @ P5 @ np.swapaxes(H, 1, 2) + sensor.R
+        return z_hat, S, H[:, :, :3], H[:, :, 3:]
 
     def update(self, sensor: ObservationModel, slots: np.ndarray, z: np.ndarray) -> float:
         """One batched EKF update with measurements ``z (m, 2)`` of landmarks ``slots (m,)``.
 
-        H is used in its sparse form (robot block + one landmark block per row pair); the gain
-        comes from a Cholesky factor of S (no inverse); ``P ← P − (PHᵀ L⁻ᵀ)(PHᵀ L⁻ᵀ)ᵀ``, the
-        symmetric form, keeps P symmetric (to rounding) and positive semi-definite. Returns the normalised innovation squared ``νᵀ S⁻¹ ν`` (χ² with 2m dof).
+        H has non-zeros only at the robot and at each observation's landmark: below
+        ``_DENSE_H_MAX`` state entries (local submaps) it is scattered into a dense ``(2m, d)``
+        array and ``P Hᵀ`` is one matrix product (fewest array operations); above, ``P Hᵀ`` is
+        gathered from the robot columns and the observed landmarks' columns only (O(d·m)).
+        The gain comes from a Cholesky factor of S (its lower triangle); ``P ← P − (PHᵀ L⁻ᵀ)(PHᵀ L⁻ᵀ)ᵀ``,
+        the symmetric form, keeps P symmetric (to rounding) and positive semi-definite.
+        Returns the normalised innovation squared ``νᵀ S⁻¹ ν`` (χ² with 2m dof).
+
+        Raises:
+            numpy.linalg.LinAlgError: S is not positive definite or the innovation is not
+                finite; the state is then unchanged.
         """
         slots = np.asarray(slots, dtype=np.int64)
         m = len(slots)
@@ -143,34 +159,45 @@ class EKFSlam:
             return 0.0
         d = self.dim
         P = self._P[:d, :d]
-        pose = self._x[:3]
-        cols = ROBOT_DIM + 2 * slots[:, None] + np.arange(2)  # (m, 2) state indices
-        lm = self._x[cols]
-        z_hat = sensor.observe(pose, lm)
-        H_p, H_l = sensor.jacobians(pose, lm)
-        nu = sensor.residual(z, z_hat)
-
-        # PHᵀ (d, 2m): robot part plus the one landmark block of each observation.
-        PHt = np.einsum("dr,mkr->dmk", P[:, :3], H_p) + np.einsum("dmj,mkj->dmk", P[:, cols], H_l)
-        PHt = PHt.reshape(d, 2 * m)
-        # S = H P Hᵀ + R (2m, 2m): rows of PHᵀ at the robot and at each observed landmark.
-        S = np.einsum("mkr,rn->mkn", H_p, PHt[:3]) + np.einsum("mkj,mjn->mkn", H_l, PHt[cols])
-        S = S.reshape(2 * m, 2 * m)
-        S = 0.5 * (S + S.T)
-        blocks = np.arange(m)
-        S.reshape(m, 2, m, 2)[blocks, :, blocks, :] += sensor.R
-        L = np.linalg.cholesky(S)
-        A = solve_triangular(L, PHt.T, lower=True)  # (2m, d) = L⁻¹ H P
-        w = solve_triangular(L, nu.reshape(-1), lower=True)
+        cols = (ROBOT_DIM + 2 * slots)[:, None] + _PAIR  # (m, 2) state indices
+        z_hat, H5 = sensor.linearise(self._x[:3], self._x[cols])
+        nu = sensor.residual(z, z_hat).reshape(-1)
+        if d <= _DENSE_H_MAX:
+            H = np.zeros((2 * m, d))
+            H.reshape(m, 2, d)[:, :, :3] = H5[:, :, :3]
+            # the landmark block of observation i: rows 2i, 2i+1, columns 3+2·slot, +1
+            H.reshape(-1)[(2 * d * np.arange(m) + cols[:, 0])[:, None] + (0, 1, d, d + 1)] = H5[:, :, 3:].reshape(m, 4)
+            PHt = P @ H.T  # (d, 2m)
+            S = H @ PHt
+        else:
+            H_p, H_l = H5[:, :, :3].reshape(2 * m, 3), H5[:, :, 3:]
+            PHt = P[:, :3] @ H_p.T + np.einsum("dmj,mkj->dmk", P[:, cols], H_l).reshape(d, 2 * m)
+            S = H_p @ PHt[:3] + np.einsum("mkj,mjn->mkn", H_l, PHt[cols]).reshape(2 * m, 2 * m)
+        # + R on the 2×2 diagonal blocks (flat indices); only the lower triangle of S is read below
+        S.reshape(-1)[(2 * m + 1) * 2 * np.arange(m)[:, None] + (0, 1, 2 * m, 2 * m + 1)] += sensor.R.reshape(-1)
+        L, info = _potrf(S, lower=1, clean=1, overwrite_a=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("innovation covariance S is not positive definite")
+        # L⁻¹ explicitly (LAPACK trtri) then products: at 2m ≈ 24 rows the triangular solve
+        # (trtrs/trsm) of this BLAS takes ~10× longer than trtri plus one gemm.
+        L_inv, info = _trtri(L, lower=1, overwrite_c=1)
+        A = L_inv @ PHt.T  # (2m, d) = L⁻¹ H P
+        w = L_inv @ nu
+        nis = float(w @ w)
+        if info != 0 or not math.isfinite(nis):
+            raise np.linalg.LinAlgError("EKF update: singular Cholesky factor or non-finite innovation")
         self._x[:d] += A.T @ w
         self._x[2] = wrap_angle(self._x[2])
+        if d <= _UPDATE_BLOCK:
+            P -= A.T @ A
+            return nis
         # P -= AᵀA by row blocks: numpy would compute AᵀA with syrk and then mirror it in a slow
         # strided loop, plus allocate a d×d temporary; block-wise gemm is 2–2.5× faster at
         # d = 2000–4000 and needs only a 256×d temporary. Symmetric to rounding (≈1e-16).
         At = np.ascontiguousarray(A.T)
         for r in range(0, d, _UPDATE_BLOCK):
             P[r : r + _UPDATE_BLOCK] -= At[r : r + _UPDATE_BLOCK] @ A
-        return float(w @ w)
+        return nis
 
     def augment(self, sensor: ObservationModel, z: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """Add landmarks initialised from measurements ``z (k, 2)``; returns their new slots.

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -41,6 +42,11 @@ def _require_nonnegative(owner: str, **values: float) -> None:
     for name, value in values.items():
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{owner}.{name} must be a non-negative finite number, got {value!r}")
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 class MotionModel:
@@ -372,10 +378,10 @@ class RangeBearingSensor:
         if self.min_range >= self.max_range:
             raise ValueError("RangeBearingSensor.min_range must be below max_range")
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray:
-        """``(2, 2)`` measurement noise covariance."""
-        return np.diag([self.sigma_range**2, self.sigma_bearing**2])
+        """``(2, 2)`` measurement noise covariance (computed once, read-only)."""
+        return _read_only(np.diag([self.sigma_range**2, self.sigma_bearing**2]))
 
     def in_view(self, z: np.ndarray) -> np.ndarray:
         """``(M,)`` bool: measurements ``(M, 2)`` inside the range limits and field of view."""
@@ -421,6 +427,27 @@ class RangeBearingSensor:
         H_p[:, :, :2] = -H_l
         H_p[:, 1, 2] = -1.0
         return H_p, H_l
+
+    @staticmethod
+    def linearise(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(z_hat (M, 2), H (M, 2, 5))``: :meth:`observe` and :meth:`jacobians` in one pass,
+        ``H = [H_pose | H_landmark]`` (the same arithmetic; fewer array operations per filter step)."""
+        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
+        dx, dy = d[:, 0], d[:, 1]
+        q = dx * dx + dy * dy
+        r = np.sqrt(q)
+        z_hat = np.empty((len(d), 2))
+        z_hat[:, 0] = np.hypot(dx, dy)
+        z_hat[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[2])
+        H = np.empty((len(d), 2, 5))
+        H[:, 0, 3] = dx / r
+        H[:, 0, 4] = dy / r
+        H[:, 1, 3] = -dy / q
+        H[:, 1, 4] = dx / q
+        H[:, :, :2] = -H[:, :, 3:]
+        H[:, 0, 2] = 0.0
+        H[:, 1, 2] = -1.0
+        return z_hat, H
 
     @staticmethod
     def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -469,9 +496,10 @@ class CartesianSensor:
     def __post_init__(self) -> None:
         _require_positive("CartesianSensor", sigma_x=self.sigma_x, sigma_y=self.sigma_y, max_range=self.max_range)
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray:
-        return np.diag([self.sigma_x**2, self.sigma_y**2])
+        """``(2, 2)`` measurement noise covariance (computed once, read-only)."""
+        return _read_only(np.diag([self.sigma_x**2, self.sigma_y**2]))
 
     def in_view(self, z: np.ndarray) -> np.ndarray:
         return np.hypot(z[:, 0], z[:, 1]) <= self.max_range
@@ -505,6 +533,23 @@ class CartesianSensor:
         return H_p, H_l
 
     @staticmethod
+    def linearise(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(z_hat (M, 2), H (M, 2, 5))``: :meth:`observe` and :meth:`jacobians` in one pass,
+        ``H = [H_pose | H_landmark]``."""
+        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
+        dx, dy = d[:, 0], d[:, 1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        z_hat = np.empty((len(d), 2))
+        z_hat[:, 0] = c * dx + s * dy
+        z_hat[:, 1] = -s * dx + c * dy
+        H = np.empty((len(d), 2, 5))
+        H[:, :, 3:] = ((c, s), (-s, c))
+        H[:, :, :2] = -H[:, :, 3:]
+        H[:, 0, 2] = z_hat[:, 1]
+        H[:, 1, 2] = -z_hat[:, 0]
+        return z_hat, H
+
+    @staticmethod
     def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=float).reshape(-1, 2)
         c, s = math.cos(pose[2]), math.sin(pose[2])
@@ -524,5 +569,5 @@ class CartesianSensor:
 
 
 ObservationModel = RangeBearingSensor | CartesianSensor
-"""Any landmark observation model: ``observe``, ``jacobians``, ``inverse``, ``inverse_jacobians``,
+"""Any landmark observation model: ``observe``, ``jacobians``, ``linearise``, ``inverse``, ``inverse_jacobians``,
 ``residual``, ``is_valid``, ``R``, ``max_range``, ``in_view``, all on ``(k, 2)`` measurements."""

@@ -21,13 +21,13 @@ class KnownAssociator(Associator):
     confirms_immediately = True
 
     def associate(self, ekf, sensor, z, ids):
-        slot = np.array([-1 if (s := ekf.slot_of(i)) is None else s for i in ids.tolist()], dtype=np.int64)
+        slot = ekf.slots_of(ids)
         has_id = ids != UNKNOWN_ID
         known = has_id & (slot >= 0)
-        unseen = has_id & (slot < 0)
-        new_obs = np.flatnonzero(unseen)
-        _, first = np.unique(ids[new_obs], return_index=True)
-        new_obs = new_obs[np.sort(first)]
+        new_obs = np.flatnonzero(has_id & (slot < 0))
+        if len(new_obs) > 1:
+            _, first = np.unique(ids[new_obs], return_index=True)
+            new_obs = new_obs[np.sort(first)]
         matched_obs = np.flatnonzero(known)
         return Association(
             matched_obs=matched_obs,
