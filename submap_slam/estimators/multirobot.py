@@ -80,6 +80,7 @@ class MultiRobotConfig(BaseModel):
         anchor_window: s, detections used to anchor are at most this old.
         anchor_min_detections: detections needed to anchor by detections.
         anchor_max_detections: the latest this many of them are used (the fit's cost).
+        anchor_retry: s between two attempts to anchor a robot by detections (the fit's cost).
         anchor_max_sigma_xy: m, largest position σ of an accepted frame.
         anchor_max_sigma_theta: rad, largest heading σ of an accepted frame.
         detection_gate: χ²₂ confidence of the gate on a detection factor against the estimate.
@@ -98,6 +99,7 @@ class MultiRobotConfig(BaseModel):
     anchor_window: float = Field(30.0, gt=0)
     anchor_min_detections: int = Field(2, ge=1)
     anchor_max_detections: int = Field(20, ge=1)
+    anchor_retry: float = Field(1.0, ge=0)
     anchor_max_sigma_xy: float = Field(0.5, gt=0)
     anchor_max_sigma_theta: float = Field(math.radians(5.0), gt=0)
     detection_gate: float = Field(0.9999, gt=0, lt=1)
@@ -147,6 +149,7 @@ class _Robot:
     pending: Anchor | None = None  # accepted from detections, waiting for their submaps to close
     hypotheses: list = field(default_factory=list)  # map matches so far: {own id: global id}
     inserted: dict = field(default_factory=dict)  # front global id → global id used in the graph
+    next_try: float = -math.inf  # time of the next attempt to anchor by detections
 
 
 class MultiRobotEstimator:
@@ -370,8 +373,12 @@ class MultiRobotEstimator:
             return self.robots[robot].anchor.frame
         return compose(self.graph.base(robot, n), inverse(self.robots[robot].front.fusion.base(n)))
 
-    def _anchor_by_detections(self, robot: int) -> None:
+    def _anchor_by_detections(self, robot: int, force: bool = False) -> None:
         cfg = self.config
+        state = self.robots[robot]
+        if not force and self.time < state.next_try:
+            return
+        state.next_try = self.time + cfg.anchor_retry
         rows = []
         for d in self.detections:
             if d.time < self.time - cfg.anchor_window or robot not in (d.observer, d.target):
@@ -464,7 +471,7 @@ class MultiRobotEstimator:
         if self.config.use_detections:  # detections with this robot while it was unanchored can now anchor others
             for r, other in enumerate(self.robots):
                 if other.anchor is None and other.pending is None:
-                    self._anchor_by_detections(r)
+                    self._anchor_by_detections(r, force=True)
 
     # ----------------------------------------------------------------- the end
     def finalize(self) -> None:
@@ -547,6 +554,9 @@ def _mahalanobis(a: np.ndarray, b: np.ndarray, cov: np.ndarray) -> float:
     return float(e @ np.linalg.solve(cov, e))
 
 
+_S2 = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
 def _fit_frame(rows, sensor_R: np.ndarray, starts: int = 8):
     """Frames ``T`` of an unanchored robot from detections with anchored ones (see the module
     docstring): local minima ``(T (3,), cov (3, 3), χ²)`` from ``starts`` start headings.
@@ -592,6 +602,28 @@ def _fit_frame(rows, sensor_R: np.ndarray, starts: int = 8):
         e = np.column_stack([np.hypot(lx, ly) - z[:, 0], wrap_angle(np.arctan2(ly, lx) - z[:, 1])])
         return np.einsum("kij,kj->ki", W, e).reshape(-1)
 
+    def jacobian(T, W):
+        """``∂(whitened)/∂T`` ``(2n, 3)``: through ``P = T ⊕ own`` (``∂t(P)/∂T = [I, S R(φ) t_own]``,
+        ``∂φ_P/∂T = [0, 0, 1]``) into ``d`` as in :func:`~submap_slam.fusion.multirobot.robot_detection_error`."""
+        _, po, pt = poses(T)
+        c, s = np.cos(po[:, 2]), np.sin(po[:, 2])
+        Rt = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)  # (n, 2, 2) R(φ_o)ᵀ
+        d = np.einsum("kij,kj->ki", Rt, pt[:, :2] - po[:, :2])
+        r2 = np.sum(d**2, axis=1)
+        r = np.sqrt(r2)
+        D = np.stack([np.stack([d[:, 0] / r, d[:, 1] / r], -1), np.stack([-d[:, 1] / r2, d[:, 0] / r2], -1)], 1)
+        lever = rotation(float(T[2])) @ _S2 @ own[:, :2].T  # (2, n): ∂t(P)/∂φ_T
+        dP = np.zeros((len(own), 3, 3))
+        dP[:, :2, :2] = np.eye(2)
+        dP[:, :2, 2] = lever.T
+        dP[:, 2, 2] = 1.0
+        # observer rows: ∂d/∂P = [−Rᵀ, −S d]; target rows: ∂d/∂t(P) = Rᵀ (P's heading does not enter)
+        dd_obs = np.concatenate([-Rt, np.stack([d[:, 1], -d[:, 0]], -1)[:, :, None]], axis=2)
+        dd_tgt = np.concatenate([Rt, np.zeros((len(own), 2, 1))], axis=2)
+        dd = np.where(observes[:, None, None], dd_obs, dd_tgt)
+        J = np.einsum("kij,kjl,klm->kim", D, dd, dP)
+        return np.einsum("kij,kjl->kil", W, J).reshape(-1, 3)
+
     d0, mine0, (P0, _) = rows[0]
     own0 = d0.own[mine0][0]
     solutions = []
@@ -605,7 +637,7 @@ def _fit_frame(rows, sensor_R: np.ndarray, starts: int = 8):
         T = np.array([*(pos - rotation(phi) @ own0[:2]), phi])
         try:
             for _ in range(2):  # noise at the start, then at the first solution
-                fit = least_squares(whitened, T, args=(noises(T),), method="lm")
+                fit = least_squares(whitened, T, jac=jacobian, args=(noises(T),), method="lm")
                 T = fit.x.copy()
                 T[2] = wrap_angle(T[2])
             cov = np.linalg.inv(fit.jac.T @ fit.jac)
