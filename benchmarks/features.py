@@ -8,7 +8,9 @@ incremental, RANSAC, Hough; ``features.LineConfig`` defaults with σ = 1 cm) is 
 of Nguyen et al. (2005): *TruePos* = walls seen (≥ ``min_points`` beams) that got a correct line /
 walls seen; *FalsePos* = extracted lines that are not correct / lines extracted (a line is correct
 when most of its beams hit one seen wall and it is within 0.1 m and 3° of it); precision = the
-standard deviations of Δρ and Δα of the correct lines; time per scan. The point extractors
+standard deviations of Δρ and Δα of the correct lines; the consistency of each line's (ρ, α)
+covariance (the laser's σ = 1 cm, no angle noise): mean NEES and share above χ²₂'s 95 % quantile;
+time per scan. The point extractors
 (reflectors from intensity; poles, against the poles and the reflectors' posts seen by ≥ 2 beams,
 the extractor's ``min_points``) get recall, precision (mutual nearest neighbours within 0.3 m),
 centre and diameter errors.
@@ -56,8 +58,9 @@ SCANS, QUICK_SCANS = 100, 10
 CARPARK_RUNS = (("ekf", "reflectors"), ("submap", "reflectors"), ("ekf", "poles"), ("submap", "poles"))
 QUICK_CARPARK_RUNS = (("ekf", "reflectors"),)
 QUICK_CARPARK_SCANS = 60  # real scans timed by the line extractors with --quick
+NEES_95 = 5.991  # the 95 % quantile of χ²₂
 LASER = {"sigma_range": 0.01, "dropout": 0.02}
-LINES = {"sigma_range": 0.01}
+LINES = {"sigma_range": 0.01, "sigma_angle": 0.0}  # the simulated laser's noise
 
 LINE_COLUMNS = [
     ("extractor", "extractor", ""),
@@ -65,6 +68,8 @@ LINE_COLUMNS = [
     ("false_pos", "FalsePos", ".3f"),
     ("sd_rho_mm", "σ Δρ [mm]", ".1f"),
     ("sd_alpha_deg", "σ Δα [°]", ".3f"),
+    ("mean_nees", "mean NEES (χ²₂: 2)", ".2f"),
+    ("nees_above_95", "NEES > χ²₂ 95 %", ".3f"),
     ("ms_per_scan", "time/scan [ms]", ".2f"),
     ("walls", "walls seen", "d"),
     ("lines", "lines", "d"),
@@ -142,15 +147,17 @@ def score_line_extractors(scans) -> list[dict[str, Any]]:
     rows = []
     for name, extract in LINE_EXTRACTORS.items():
         walls = found = extracted = correct = 0
-        d_rho, d_alpha, times = [], [], []
+        d_rho, d_alpha, nees, times = [], [], [], []
         for world, scan in scans:
             lines, dt = _timed(extract, scan.ranges, scan.angles, config)
             s = score_lines(lines, scan, world, config.min_points)
             walls, found, extracted, correct = walls + s.walls, found + s.found, extracted + s.extracted, correct + s.correct
             d_rho += s.d_rho.tolist()
             d_alpha += s.d_alpha.tolist()
+            nees += s.nees.tolist()
             times.append(dt)
-        rows.append({"extractor": name, "true_pos": found / walls, "false_pos": 1 - correct / max(extracted, 1),
+        rows.append({"mean_nees": float(np.mean(nees)), "nees_above_95": float(np.mean(np.array(nees) > NEES_95)),
+                     "extractor": name, "true_pos": found / walls, "false_pos": 1 - correct / max(extracted, 1),
                      "sd_rho_mm": 1e3 * float(np.std(d_rho)), "sd_alpha_deg": math.degrees(float(np.std(d_alpha))),
                      "mean_rho_mm": 1e3 * float(np.mean(d_rho)), "ms_per_scan": 1e3 * float(np.median(times)),
                      "ms_per_scan_mean": 1e3 * float(np.mean(times)), "walls": walls, "lines": extracted,
@@ -367,7 +374,8 @@ def write_markdown(path: Path, quick: bool, line_rows, point_rows, car_rows, car
         table(line_rows, LINE_COLUMNS),
         "",
         "TruePos: walls seen (≥ 8 beams) with a correct line / walls seen; FalsePos: lines not correct / lines "
-        "extracted; σ Δρ, σ Δα: spread of the correct lines' errors; time: median per scan (one core shared "
+        "extracted; σ Δρ, σ Δα: spread of the correct lines' errors; NEES: (Δρ, Δα) under the line's covariance "
+        "(consistent: mean 2, 5 % above 5.99); time: median per scan (one core shared "
         "with other processes: compare ratios).",
         "",
         f"## Point extractors on the same {n_scans} scans",

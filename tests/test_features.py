@@ -167,6 +167,17 @@ def test_line_extractors_on_simulated_scans(scans, name):
     assert math.degrees(np.sqrt(np.mean(np.square(d_alpha)))) < 0.5
 
 
+def test_split_and_merge_line_covariances_are_consistent(scans):
+    """The (ρ, α) errors of split-and-merge's correct lines under their covariances (the laser's
+    σ = 1 cm, no angle noise): χ²₂, mean 2 (over 100 scans: 2.25, 5.6 % above the 95 % quantile; benchmarks/results/features.md)."""
+    config = LINES.model_copy(update={"sigma_angle": 0.0})
+    nees = np.concatenate([score_lines(LINE_EXTRACTORS["split_and_merge"](s.ranges, s.angles, config), s, w,
+                                       config.min_points).nees for w, s in scans])
+    assert len(nees) >= 80
+    assert 1.4 < nees.mean() < 2.8  # the mean of 80 χ²₂ values has a standard deviation of 0.22
+    assert np.mean(nees > 5.991) < 0.12
+
+
 @pytest.mark.parametrize("name", sorted(LINE_EXTRACTORS))
 def test_line_extractors_find_one_corner(name):
     """Two walls meeting at a corner (x = 4 and y = 3): exactly those two lines."""

@@ -218,6 +218,8 @@ class LineScore:
         walls: walls seen (by at least ``min_points`` beams); found: those with a correct line.
         extracted: lines extracted; correct: those on a seen wall within the tolerances.
         d_rho: ``(correct,)`` m, ``d_alpha``: ``(correct,)`` rad — extracted minus true.
+        nees: ``(correct,)`` ``dᵀ Σ⁻¹ d`` of each correct line's error ``d = (Δρ, Δα)`` under its
+            covariance ``Σ`` (χ²₂, mean 2, when the covariance is right).
     """
 
     walls: int
@@ -226,6 +228,7 @@ class LineScore:
     correct: int
     d_rho: np.ndarray
     d_alpha: np.ndarray
+    nees: np.ndarray
 
 
 def score_lines(lines, scan: Scan, world: LaserWorld, min_points: int, rho_tol: float = 0.1,
@@ -235,7 +238,7 @@ def score_lines(lines, scan: Scan, world: LaserWorld, min_points: int, rho_tol: 
     and ``alpha_tol`` rad of that wall's."""
     rows, rho, alpha = true_walls(scan, world, min_points)
     where = {int(r): i for i, r in enumerate(rows.tolist())}
-    found, d_rho, d_alpha = set(), [], []
+    found, d_rho, d_alpha, nees = set(), [], [], []
     for k, (lo, hi) in enumerate(lines.beams.tolist()):
         hits = scan.hit_index[lo:hi + 1][scan.hit_kind[lo:hi + 1] == WALL]
         if len(hits) == 0:
@@ -249,7 +252,9 @@ def score_lines(lines, scan: Scan, world: LaserWorld, min_points: int, rho_tol: 
             found.add(i)
             d_rho.append(dr)
             d_alpha.append(da)
-    return LineScore(len(rows), len(found), len(lines), len(d_rho), np.array(d_rho), np.array(d_alpha))
+            d = np.array([dr, da])
+            nees.append(float(d @ np.linalg.solve(lines.cov[k], d)))
+    return LineScore(len(rows), len(found), len(lines), len(d_rho), np.array(d_rho), np.array(d_alpha), np.array(nees))
 
 
 @dataclass(frozen=True)
