@@ -353,7 +353,7 @@ def plot(path: Path, scans, kept) -> None:
             ax.plot([], [], color="C7", lw=0.8, label="walls (lines of every 3rd scan, ekf poses)")
     ax.set_title("(c) car park: reflector maps, GPS frame")
     ax.set_aspect("equal")
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
