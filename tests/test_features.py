@@ -192,6 +192,13 @@ def test_line_extractors_find_one_corner(name):
     assert np.all(np.linalg.eigvalsh(lines.cov) > 0)
 
 
+@pytest.mark.parametrize("name", sorted(LINE_EXTRACTORS))
+def test_degenerate_scans_give_no_lines(name):
+    a = np.linspace(-1, 1, 20)
+    assert len(LINE_EXTRACTORS[name](np.zeros(20), a, LINES)) == 0  # every point at the sensor
+    assert len(LINE_EXTRACTORS[name](np.full(20, 40.0), a, LINES)) == 0  # no return
+
+
 def test_bad_scans_are_refused():
     a = np.linspace(-1, 1, 5)
     with pytest.raises(ValueError, match="ranges and angles"):

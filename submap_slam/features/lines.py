@@ -237,6 +237,8 @@ def ransac(ranges, angles, config: LineConfig = LineConfig()) -> LineFeatures:
         d = q - p
         norm = np.hypot(d[:, 0], d[:, 1])
         ok = norm > 0
+        if not ok.any():
+            break  # every drawn pair is one point twice
         normal = np.column_stack([-d[ok, 1], d[ok, 0]]) / norm[ok, None]  # (h, 2)
         offset = np.einsum("hi,hi->h", normal, p[ok])
         dist = np.abs(scan.points[left] @ normal.T - offset)  # (m, h)
