@@ -29,7 +29,7 @@ from .multirobot import MultiRobotDataset
 from .stream import UNKNOWN_ID
 
 __all__ = ["RobotTrack", "MultiRobotResult", "MULTIROBOT_KINDS", "load_multirobot", "run_multirobot",
-           "evaluate_multirobot", "write_multirobot", "plot_multirobot"]
+           "evaluate_multirobot", "write_multirobot", "plot_multirobot", "batch_optimum"]
 
 MULTIROBOT_KINDS = {
     "mrclam": "mrclam:DIR — every robot of an MRCLAM dataset folder (mrclam:mrclam/MRCLAM_Dataset1)",
@@ -279,3 +279,49 @@ def plot_multirobot(result: MultiRobotResult, dataset: MultiRobotDataset, path: 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def batch_optimum(dataset: MultiRobotDataset, result: MultiRobotResult) -> tuple[list[np.ndarray | None], dict]:
+    """The batch maximum-likelihood solution over every anchored robot's data with landmark ids
+    and robot-to-robot detections (:func:`~submap_slam.fusion.multirobot.batch_multirobot`),
+    started from ``result``'s trajectories. Returns per robot its ``(K + 1, 3)`` poses (``None``
+    for a robot ``result`` did not anchor: no start for it) and the solver's statistics."""
+    from .fusion.multirobot import batch_multirobot
+
+    used = [r for r, t in enumerate(result.robots) if t.anchored]
+    motions, detections = [], []
+    for r in used:
+        data = dataset.robots[r]
+        deltas, covs, index, zs, ids = [], [], [], [], []
+        for k, step in enumerate(data.steps):
+            u = np.asarray(step.control, float)
+            Q = step.control_cov if step.control_cov is not None else data.motion.noise_cov(u, step.dt)
+            delta, cov = data.motion.relative_motion(u, step.dt, np.asarray(Q, float))
+            deltas.append(delta)
+            covs.append(cov)
+            obs = step.observations
+            ok = (obs.landmark_id >= 0) & np.isfinite(obs.range) & np.isfinite(obs.bearing) & (obs.range > 0)
+            if np.any(ok):
+                index.append(np.full(int(ok.sum()), k + 1))
+                zs.append(obs.z[ok])
+                ids.append(obs.landmark_id[ok])
+        cat = (lambda a, shape: np.concatenate(a) if a else np.zeros(shape))
+        motions.append((np.array(deltas).reshape(-1, 3), np.array(covs).reshape(-1, 3, 3)))
+        detections.append((cat(index, 0).astype(np.int64), cat(zs, (0, 2)), cat(ids, 0).astype(np.int64)))
+    slot = {r: n for n, r in enumerate(used)}
+    det = dataset.detections
+    pairs = []
+    for n in range(len(det)):
+        o, t = int(det.observer[n]), int(det.target[n])
+        if o in slot and t in slot:
+            k_o = int(np.searchsorted(dataset.robots[o].times, det.time[n] + 1e-6) - 1)
+            k_t = int(np.searchsorted(dataset.robots[t].times, det.time[n] + 1e-6) - 1)
+            if k_o > 0 and k_t > 0:
+                pairs.append((slot[o], k_o, slot[t], k_t, det.z[n]))
+    first = dataset.robots[0]
+    poses, _, stats = batch_multirobot(first.initial_pose, first.initial_cov, [result.robots[r].poses for r in used],
+                                       motions, detections, first.sensor, pairs, dataset.robot_sensor.R)
+    out: list[np.ndarray | None] = [None] * len(result.robots)
+    for r, p in zip(used, poses):
+        out[r] = p
+    return out, stats

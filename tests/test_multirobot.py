@@ -179,3 +179,45 @@ def test_cli_run_multirobot_writes_one_trajectory_per_robot(tmp_path):
     bad = CliRunner().invoke(main, ["run", "--dataset", "sim:toolbox", "--method", "multirobot", "--out",
                                     str(tmp_path / "bad")])
     assert bad.exit_code == 1 and "mrclam:DIR" in bad.output and "Traceback" not in bad.output
+
+
+# ------------------------------------------------------------------ the MRCLAM multi-robot loader
+
+
+def _write_mrclam(folder):
+    """A hand-written two-robot MRCLAM folder: 0.2 s at 50 Hz, robot 1 sees robot 2 (barcode 14)
+    at 0.1 s and a landmark at 0.06 s; robot 2 sees robot 1 (barcode 5) at 0.14 s."""
+    folder.mkdir()
+    (folder / "Barcodes.dat").write_text("1 5\n2 14\n3 41\n4 32\n5 23\n6 27\n")
+    (folder / "Landmark_Groundtruth.dat").write_text("# subject x y sx sy\n6 1.0 2.0 0.001 0.001\n")
+    times = [0.02 * i for i in range(11)]
+    for robot, y in ((1, 0.0), (2, 1.0)):
+        (folder / f"Robot{robot}_Odometry.dat").write_text("".join(f"{t:.2f} 0.5 0.0\n" for t in times))
+        (folder / f"Robot{robot}_Groundtruth.dat").write_text("".join(f"{t:.2f} {0.5 * t:.3f} {y} 0.0\n" for t in times))
+    (folder / "Robot1_Measurement.dat").write_text("0.06 27 2.0 1.0\n0.10 14 1.0 1.5\n")
+    (folder / "Robot2_Measurement.dat").write_text("0.14 5 1.0 -1.5\n")
+
+
+def test_mrclam_multi_keeps_robot_detections_on_one_clock(tmp_path):
+    from submap_slam.multirobot_runner import load_multirobot
+
+    _write_mrclam(tmp_path / "mr")
+    data = load_multirobot(f"mrclam:{tmp_path / 'mr'}", options={"robots": (1, 2), "check_landmark_truth": False})
+    assert data.robot_names == ["robot1", "robot2"]
+    det = data.detections
+    np.testing.assert_allclose(det.time, [0.10, 0.14])
+    assert det.observer.tolist() == [0, 1] and det.target.tolist() == [1, 0]
+    np.testing.assert_allclose(det.z, [[1.0, 1.5], [1.0, -1.5]])
+    # the landmark detection stays in robot 1's steps, the robot detections do not
+    ids = np.concatenate([s.observations.landmark_id for s in data.robots[0].steps])
+    assert ids.tolist() == [6]
+
+
+def test_mrclam_multi_refuses_a_robot_number_and_bad_robot_lists(tmp_path):
+    from submap_slam.multirobot_runner import load_multirobot
+
+    _write_mrclam(tmp_path / "mr")
+    with pytest.raises(ValueError, match="no #N"):
+        load_multirobot(f"mrclam:{tmp_path / 'mr'}#1")
+    with pytest.raises(ValueError, match="robots"):
+        load_multirobot(f"mrclam:{tmp_path / 'mr'}", options={"robots": (1, 1)})

@@ -34,10 +34,10 @@ from ..geometry import compose, transform_points, wrap_angle
 from .conversions import gaussian, landmark_key, pose_cov_body_to_world, to_pose2, from_pose2
 from .factors import landmark_equality_factor, submap_factor
 from .graph import IncrementalGraph
-from .slam_factors import pose_prior_factor
+from .slam_factors import detection_factors, odometry_factor, pose_prior_factor
 
 __all__ = ["robot_base_key", "robot_detection_error", "robot_detection_noise", "robot_detection_factor",
-           "MultiRobotGraph", "ROBOT_STRIDE"]
+           "MultiRobotGraph", "ROBOT_STRIDE", "multirobot_pose_key", "batch_multirobot"]
 
 ROBOT_STRIDE = 10_000_000
 """Submap indices of one robot stay below this (key index ``robot·ROBOT_STRIDE + i``)."""
@@ -214,3 +214,69 @@ class MultiRobotGraph:
     def landmark_covariances(self, ids: Sequence[int]) -> list[np.ndarray] | None:
         """``(2, 2)`` marginal covariance of each landmark variable ``L_g``; ``None`` when unavailable."""
         return self.graph.joint_covariances([[landmark_key(g)] for g in ids])
+
+
+def multirobot_pose_key(robot: int, k: int) -> int:
+    """Key of robot ``robot``'s pose ``k`` in :func:`batch_multirobot`."""
+    return gtsam.symbol("x", robot * ROBOT_STRIDE + k)
+
+
+def batch_multirobot(start: np.ndarray, start_cov: np.ndarray, guesses: Sequence[np.ndarray],
+                     motions: Sequence[tuple[np.ndarray, np.ndarray]],
+                     detections: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], sensor,
+                     robot_detections: Sequence[tuple[int, int, int, int, np.ndarray]], robot_R: np.ndarray,
+                     max_iterations: int = 100) -> tuple[list[np.ndarray], dict[int, np.ndarray], dict[str, float]]:
+    """The full multi-robot SLAM problem with landmark ids, solved by Levenberg–Marquardt.
+
+    Every pose of every robot and every landmark is a variable: a prior on robot 0's pose 0
+    (``start``, ``start_cov``), one odometry factor per step, one range-bearing factor per
+    landmark detection (:func:`~.slam_factors.detection_factors`) and one
+    :func:`robot_detection_factor` per robot-to-robot detection (local poses zero, noise
+    ``robot_R``). The other robots' starts have no prior.
+
+    Args:
+        guesses: per robot ``(K_r + 1, 3)`` initial poses, world frame (e.g. a multi-robot estimate).
+        motions: per robot ``(deltas (K_r, 3), covs (K_r, 3, 3))`` relative motions and their
+            tangent covariances (``MotionModel.relative_motion``).
+        detections: per robot ``(pose index (n,), z (n, 2), landmark id (n,))``.
+        sensor: the landmark sensor model.
+        robot_detections: ``(observer, pose index, target, pose index, z (2,))``.
+
+    Returns:
+        ``(poses per robot, {landmark id: (2,)}, {"initial_error", "final_error", "iterations"})``.
+    """
+
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    graph.add(pose_prior_factor(multirobot_pose_key(0, 0), np.asarray(start, float), np.asarray(start_cov, float),
+                                ANCHOR_SIGMA))
+    landmarks: dict[int, np.ndarray] = {}
+    for r, (guess, (deltas, covs), (index, z, ids)) in enumerate(zip(guesses, motions, detections)):
+        for k, pose in enumerate(guess):
+            values.insert(multirobot_pose_key(r, k), to_pose2(pose))
+        for k, (delta, cov) in enumerate(zip(deltas, covs)):
+            graph.add(odometry_factor(multirobot_pose_key(r, k), multirobot_pose_key(r, k + 1), delta, cov))
+        index, z, ids = np.asarray(index, np.int64), np.asarray(z, float).reshape(-1, 2), np.asarray(ids, np.int64)
+        for k, (rng, bearing), g in zip(index.tolist(), z.tolist(), ids.tolist()):
+            if g not in landmarks:
+                pose = guess[k]
+                landmarks[g] = pose[:2] + rng * np.array([np.cos(pose[2] + bearing), np.sin(pose[2] + bearing)])
+        for f in detection_factors(sensor, [multirobot_pose_key(r, k) for k in index.tolist()],
+                                   [landmark_key(g) for g in ids.tolist()], z):
+            graph.add(f)
+    for g, xy in landmarks.items():
+        values.insert(landmark_key(g), np.asarray(xy, float))
+    zero = np.zeros(3)
+    for o, k_o, t, k_t, z in robot_detections:
+        graph.add(robot_detection_factor(multirobot_pose_key(o, k_o), multirobot_pose_key(t, k_t), zero, zero, z, robot_R))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(1e-8)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    initial_error = graph.error(values)
+    solution = optimizer.optimize()
+    poses = [np.array([from_pose2(solution.atPose2(multirobot_pose_key(r, k))) for k in range(len(guess))])
+             for r, guess in enumerate(guesses)]
+    points = {g: np.asarray(solution.atPoint2(landmark_key(g))) for g in landmarks}
+    return poses, points, {"initial_error": initial_error, "final_error": graph.error(solution),
+                           "iterations": optimizer.iterations()}

@@ -1,0 +1,177 @@
+#!/usr/bin/env python
+"""Multi-robot submap SLAM: every robot in the first robot's frame, on MRCLAM dataset 1 (all five robots) and on the simulated multi-robot world.
+
+For each dataset the script runs ``multirobot_runner.run_multirobot`` in four settings —
+landmark ids given with robot-to-robot detections and map matching, ids given with detections
+only, ids withheld (CCDA without a prior, nearest-neighbour front ends) with detections and
+maps, ids withheld with maps only — and reports per robot when and how it got anchored, its
+ATE in the first robot's frame (no alignment: the frame found counts) and aligned alone (its
+shape), and the error of its recovered start against the marginal σ (χ²₃). Against them: each
+robot's single-robot submap run with ids (``runner.run("submap")``, started at its true start,
+which the multi-robot run does not know for robots 2…) and the batch optimum over all robots'
+data with ids and the robot detections (``multirobot_runner.batch_optimum``, started from the
+ids-given multi-robot solution). Runs are in-process and sequential (front ends not in
+parallel); times are wall times on a shared machine.
+
+Run from the repository root::
+
+    python benchmarks/multirobot.py            # MRCLAM 1 first 300 s and the simulated world
+    python benchmarks/multirobot.py --quick    # first 30 s, 150 simulated steps
+
+Outputs (``--out``, default ``benchmarks/results``): ``multirobot.md``, ``multirobot.json``,
+``multirobot_mrclam.png``, ``multirobot_sim.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from submap_slam.bench import benchmark_parser, default_text, machine_info, versions_text, write_json
+
+DURATION, QUICK_DURATION = 300.0, 30.0
+SIM_STEPS, QUICK_SIM_STEPS = 500, 150
+FRONT = {"covariances": False, "smooth_paths": False, "final_batch": False, "relocalisation": {"enabled": False}}
+SETTINGS = {
+    "ids, detections + maps": ("known", True, True),
+    "ids, detections only": ("known", True, False),
+    "no ids, detections + maps": ("nn", True, True),
+    "no ids, maps only": ("nn", False, True),
+}
+COLUMNS = [
+    ("dataset", "dataset", ""),
+    ("setting", "setting", ""),
+    ("robot", "robot", ""),
+    ("anchor", "anchored", ""),
+    ("ate_world", "ATE, robot 1's frame [m]", ".3f"),
+    ("ate_aligned", "ATE aligned alone [m]", ".3f"),
+    ("single_ate", "single-robot ATE [m]", ".3f"),
+    ("batch_ate", "batch optimum ATE [m]", ".3f"),
+    ("frame_nees", "start χ²₃", ".1f"),
+    ("time", "run [s]", ".0f"),
+]
+
+
+def _rms(est: np.ndarray, truth: np.ndarray) -> float:
+    e = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def single_robot_ates(dataset) -> list[float]:
+    """ATE (no alignment) of each robot's own submap run with ids, started at its true start."""
+    from submap_slam.runner import run
+
+    out = []
+    for data in dataset.robots:
+        result = run("submap", data, {"local": {"association": {"mode": "known"}}})
+        out.append(_rms(result.poses, data.truth.poses))
+    return out
+
+
+def measure(name: str, dataset, figure: Path) -> list[dict[str, Any]]:
+    from submap_slam.multirobot_runner import batch_optimum, evaluate_multirobot, plot_multirobot, run_multirobot
+
+    t0 = time.perf_counter()
+    single = single_robot_ates(dataset)
+    print(f"  {name}: single-robot runs {time.perf_counter() - t0:.0f} s: "
+          + ", ".join(f"{a:.3f}" for a in single), flush=True)
+    rows = []
+    batch = None
+    for setting, (mode, detections, maps) in SETTINGS.items():
+        config = {"front_end": {**FRONT, "local": {"association": {"mode": mode}}}, "use_detections": detections,
+                  "use_maps": maps}
+        result = run_multirobot(dataset, config)
+        metrics = evaluate_multirobot(result, dataset)
+        if batch is None:  # the first setting: ids given, all sources
+            plot_multirobot(result, dataset, figure)
+            t1 = time.perf_counter()
+            batch, stats = batch_optimum(dataset, result)
+            print(f"  {name}: batch optimum {time.perf_counter() - t1:.0f} s, ½χ² {stats['initial_error']:.4g} -> "
+                  f"{stats['final_error']:.4g} in {stats['iterations']} iterations", flush=True)
+        for r, (robot, row) in enumerate(metrics["robots"].items()):
+            how = (f"{row['anchor_how']} at {row['anchor_time']:.1f} s" if row.get("anchor_how")
+                   else "no")
+            rows.append({"dataset": name, "setting": setting, "robot": robot, "anchor": how,
+                         "ate_world": row.get("ate_world", math.nan), "ate_aligned": row["ate_aligned"],
+                         "single_ate": single[r],
+                         "batch_ate": _rms(batch[r], dataset.robots[r].truth.poses) if batch[r] is not None else math.nan,
+                         "frame_nees": row.get("frame_nees", math.nan), "frame_error": row.get("frame_error"),
+                         "frame_sigma": row.get("frame_sigma"), "time": math.nan})
+        merged = metrics["merged"]
+        rows.append({"dataset": name, "setting": setting, "robot": "merged",
+                     "anchor": f"{merged['anchored']}/{merged['robots']}", "ate_world": merged.get("ate_world", math.nan),
+                     "ate_aligned": math.nan, "single_ate": math.nan, "batch_ate": math.nan, "frame_nees": math.nan,
+                     "time": result.total_time, "map_size": merged["map_size"],
+                     "true_landmarks_seen": merged["true_landmarks_seen"], "landmark_rmse": merged["landmark_rmse"],
+                     "diagnostics": result.diagnostics})
+        print(f"  {name} / {setting}: {merged['anchored']}/{merged['robots']} anchored, ATE "
+              f"{merged.get('ate_world', math.nan):.3f} m, {merged['map_size']} landmarks, {result.total_time:.0f} s",
+              flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = benchmark_parser(__doc__, __file__, f"MRCLAM first {QUICK_DURATION:.0f} s, {QUICK_SIM_STEPS} simulated steps")
+    parser.add_argument("--duration", type=float, metavar="SECONDS",
+                        help=f"MRCLAM seconds per robot {default_text(DURATION, QUICK_DURATION)}")
+    parser.add_argument("--sim-steps", type=int, metavar="N",
+                        help=f"steps per simulated robot {default_text(SIM_STEPS, QUICK_SIM_STEPS)}")
+    parser.add_argument("--seed", type=int, default=0, help=f"simulation seed {default_text(0)}")
+    args = parser.parse_args(argv)
+    duration = args.duration or (QUICK_DURATION if args.quick else DURATION)
+    sim_steps = args.sim_steps or (QUICK_SIM_STEPS if args.quick else SIM_STEPS)
+
+    from submap_slam.datasets.multirobot_sim import MultiRobotWorldConfig, simulate_multirobot
+    from submap_slam.multirobot_runner import load_multirobot
+    from submap_slam.reporting.tables import markdown_table
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    info = machine_info(gtsam=True)
+    t_start = time.perf_counter()
+    print(f"multi-robot benchmark: MRCLAM 1 first {duration:.0f} s, simulated world {sim_steps} steps, seed {args.seed}",
+          flush=True)
+    sim = simulate_multirobot(MultiRobotWorldConfig(n_steps=sim_steps), args.seed)
+    rows = measure("simulated, 3 robots", sim, out / "multirobot_sim.png")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the loader's known notes on dataset 1 (docs/datasets.md)
+        mrclam = load_multirobot("mrclam:mrclam/MRCLAM_Dataset1", 0, {"max_duration": duration})
+    rows += measure(f"MRCLAM 1, first {duration:.0f} s", mrclam, out / "multirobot_mrclam.png")
+    wall = time.perf_counter() - t_start
+
+    table = markdown_table(rows, COLUMNS)
+    merged = [r for r in rows if r["robot"] == "merged"]
+    maps = markdown_table(merged, [("dataset", "dataset", ""), ("setting", "setting", ""),
+                                   ("anchor", "robots anchored", ""), ("ate_world", "ATE all robots [m]", ".3f"),
+                                   ("map_size", "landmarks in map", "d"), ("true_landmarks_seen", "true seen", "d"),
+                                   ("landmark_rmse", "landmark RMSE [m]", ".3f"), ("time", "run [s]", ".0f")])
+    text = "\n\n".join([
+        "# Multi-robot submap SLAM",
+        f"`python benchmarks/multirobot.py{' --quick' if args.quick else ''}`: MRCLAM dataset 1 (all five robots, "
+        f"first {duration:.0f} s) and the simulated three-robot world (`msim:default`, {sim_steps} steps, seed "
+        f"{args.seed}). Every ATE is the RMS position error in the first robot's frame without alignment (the first "
+        "robot starts at its true pose; the others' starts are unknown to the multi-robot runs), except 'aligned "
+        "alone'. Single-robot runs know their start. Start χ²₃: the recovered start against its marginal covariance "
+        f"(χ²₃ 0.999 quantile 16.3). Wall time {wall:.0f} s; {versions_text(info)}.",
+        "## Per robot", table, "## Merged", maps,
+        "MRCLAM landmark RMSE includes landmarks 11 and 17, whose surveyed positions are swapped in the files "
+        "(submap_slam/datasets/mrclam.py).",
+    ])
+    (out / "multirobot.md").write_text(text + "\n")
+    write_json(out / "multirobot.json", {"duration": duration, "sim_steps": sim_steps, "seed": args.seed,
+                                         "wall_time": wall, "machine": info, "rows": rows})
+    print(table)
+    print(maps)
+    print(f"wrote {out / 'multirobot.md'}, {out / 'multirobot.json'}, figures")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
