@@ -141,15 +141,17 @@ def fit_exponent(rows: list[dict[str, Any]], method: str) -> dict[str, Any] | No
 
 
 def predicted_over(rows: list[dict[str, Any]], method: str, n: int, timeout: float) -> bool:
-    """Whether the last two runs of ``method``, extrapolated as a power of n, predict size ``n`` over ``timeout``."""
+    """Whether the last two runs of ``method``, extrapolated as a power of n, predict size ``n`` over
+    ``timeout``. The exponent is fitted against the worlds' landmark counts (a world's count can
+    differ from its target by 15 %), then applied to the ratio of the targets."""
     ok = [r for r in rows if r["method"] == method and r["status"] == "ok"]
     if len(ok) < 2:
         return False
-    (n0, t0), (n1, t1) = [(r["n_target"], r["total_time_s"]) for r in ok[-2:]]
-    if t0 <= 0 or t1 <= t0:
+    (n0, t0), (n1, t1) = [(r["world_landmarks"], r["total_time_s"]) for r in ok[-2:]]
+    if t0 <= 0 or t1 <= t0 or n1 <= n0:
         return False
     exponent = math.log(t1 / t0) / math.log(n1 / n0)
-    return t1 * (n / n1) ** exponent > timeout
+    return t1 * (n / ok[-1]["n_target"]) ** exponent > timeout
 
 
 def ratios(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
