@@ -20,6 +20,7 @@ ratios come from one run on one machine:
 Run from the repository root::
 
     python benchmarks/local_step.py --before ed49f2f   # full run, 30-60 minutes on 2 busy cores
+    python benchmarks/local_step.py --before ed49f2f --e2e after   # the end-to-end world at the working tree only
     python benchmarks/local_step.py --quick            # smoke run, small worlds, about a minute
 
 Outputs (``--out``, default ``benchmarks/results``): ``local_step.md``, ``local_step.json``,
@@ -184,7 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = benchmark_parser(__doc__, __file__, "small worlds")
     parser.add_argument("--before", metavar="REV",
                         help="git revision of the library to measure as 'before' (default: none, 'after' only)")
-    parser.add_argument("--no-e2e", action="store_true", help="skip the end-to-end runs")
+    parser.add_argument("--e2e", choices=("both", "after", "none"), default="both",
+                        help="which versions run the end-to-end world (with --before; 'none' skips it) "
+                             f"{default_text('both')}")
     parser.add_argument("--timeout", type=float, default=1800.0, metavar="SECONDS",
                         help=f"wall time allowed per child {default_text(1800)}")
     parser.add_argument("--seed", type=int, default=0, help=f"simulation seed {default_text(0)}")
@@ -212,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 local_rows.append({"version": version, **row})
                 print(f"  {version:6s} {row['mode']:5s} map ≤ {row['size']:2d}: median {row['cpu_median_ms']:.3f} ms "
                       f"CPU, p99 {row['cpu_p99_ms']:.3f}, worst {row['cpu_max_ms']:.2f}", flush=True)
-        for version, library in ([] if args.no_e2e else versions):
+        for version, library in [v for v in versions if args.e2e == "both" or args.e2e == v[0]]:
             for mode in MODES:
                 spec = {"kind": "e2e", "landmarks": e2e_world[0], "steps": e2e_world[1], "seed": args.seed, "mode": mode}
                 child = in_child(spec, library, args.timeout, f"end to end, {mode}, {version}")
@@ -226,13 +229,13 @@ def main(argv: list[str] | None = None) -> int:
 
     local_table = markdown_table(local_rows, LOCAL_COLUMNS)
     e2e_table = markdown_table(e2e_rows, E2E_COLUMNS) if e2e_rows else "(not run)"
-    settings = {"quick": args.quick, "before": args.before, "seed": args.seed, "world": SCALING_WORLD,
+    settings = {"quick": args.quick, "before": args.before, "e2e": args.e2e, "seed": args.seed, "world": SCALING_WORLD,
                 "local_world": local_world, "e2e_world": e2e_world, "sizes": list(SIZES), "targets": TARGETS}
     lines = [
         "# Local EKF step: cost before and after",
         "",
         f"`python benchmarks/local_step.py{' --quick' if args.quick else ''}"
-        f"{f' --before {args.before}' if args.before else ''}`. \"before\": the library of git revision "
+        f"{f' --before {args.before}' if args.before else ''}{f' --e2e {args.e2e}' if args.e2e != 'both' else ''}`. \"before\": the library of git revision "
         f"`{args.before}`; \"after\": the working tree. Ratios are from this one run.",
         "",
         f"## Local step (procedural world, {local_world[0]} landmarks, {local_world[1]} steps; `ekf` restarted "

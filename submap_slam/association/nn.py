@@ -57,7 +57,8 @@ class NearestNeighbourAssociator(Associator):
         n = ekf.num_landmarks
         if n == 0:
             return np.zeros(0, dtype=np.int64)
-        delta = ekf.x[3:].reshape(-1, 2) - ekf.x[:2]
+        x, var = ekf.x, np.diagonal(ekf.P)
+        delta = x[3:].reshape(-1, 2) - x[:2]
         r = np.hypot(delta[:, 0], delta[:, 1])
-        spread = 3.0 * np.sqrt(np.diagonal(ekf.P)[3::2] + np.diagonal(ekf.P)[4::2] + ekf.P[0, 0] + ekf.P[1, 1])
+        spread = 3.0 * np.sqrt(var[3::2] + var[4::2] + (var[0] + var[1]))
         return np.flatnonzero(r - spread <= sensor.max_range)

@@ -85,11 +85,12 @@ class EKFSlamEstimator(Estimator):
         except np.linalg.LinAlgError:
             self.counts["failed_updates"] += 1
         new_labels = a.new_labels.copy()
-        fresh = new_labels < 0
-        new_labels[fresh] = np.arange(self._next_label, self._next_label + np.count_nonzero(fresh))
-        self._next_label += int(np.count_nonzero(fresh))
-        ekf.augment(sensor, z[a.new_obs], new_labels)
-        labels[idx[a.new_obs]] = new_labels
+        if len(new_labels):
+            fresh = np.flatnonzero(new_labels < 0)
+            new_labels[fresh] = np.arange(self._next_label, self._next_label + len(fresh))
+            self._next_label += len(fresh)
+            ekf.augment(sensor, z[a.new_obs], new_labels)
+            labels[idx[a.new_obs]] = new_labels
         self.counts["matched"] += len(a.matched_obs)
         self.counts["new"] += len(a.new_obs)
         self.counts["rejected"] += len(z) - len(a.matched_obs) - len(a.new_obs)
