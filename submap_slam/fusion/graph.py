@@ -8,7 +8,7 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from .covariance import factor_joint_covariances
+from .covariance import factor_joint_covariances, key_dim
 from .isam2_params import isam2_params
 
 __all__ = ["IncrementalGraph"]
@@ -30,7 +30,8 @@ class IncrementalGraph:
                  relinearize_skip: int = 10):
         self.solver = solver
         self.graph = gtsam.NonlinearFactorGraph()
-        self.estimate = gtsam.Values()
+        self._estimate: gtsam.Values | None = gtsam.Values()  # None: iSAM2's, not yet read (see estimate)
+        self._keys: set[int] = set()
         self._new_graph = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self.warnings: list[str] = []
@@ -39,14 +40,49 @@ class IncrementalGraph:
         if solver == "isam2":
             self.isam = self._new_isam2("cholesky")
 
+    @property
+    def estimate(self) -> gtsam.Values:
+        """The current estimate of every variable: the last solve's, and the initial guesses of
+        the variables added since. After an iSAM2 update it is read from iSAM2 only when asked
+        (O(variables)); :meth:`pose` and :meth:`point` read one variable without it."""
+        if self._estimate is None:
+            estimate = self.isam.calculateEstimate()
+            estimate.insert(self._new_values)
+            self._estimate = estimate
+        return self._estimate
+
+    def pose(self, key: int) -> gtsam.Pose2:
+        """The current estimate of pose variable ``key`` (as in :attr:`estimate`, without reading all of it)."""
+        if self._estimate is not None:
+            return self._estimate.atPose2(key)
+        if self._new_values.exists(key):
+            return self._new_values.atPose2(key)
+        return self.isam.calculateEstimatePose2(key)
+
+    def point(self, key: int) -> np.ndarray:
+        """``(2,)`` the current estimate of point variable ``key`` (see :meth:`pose`)."""
+        if self._estimate is not None:
+            return np.asarray(self._estimate.atPoint2(key))
+        if self._new_values.exists(key):
+            return np.asarray(self._new_values.atPoint2(key))
+        return np.asarray(self.isam.calculateEstimatePoint2(key))
+
     def _new_isam2(self, factorization: str) -> gtsam.ISAM2:
         return gtsam.ISAM2(isam2_params(factorization, *self._relinearize))
 
     def _rebuild_with_qr(self, error: RuntimeError) -> None:
+        """After a failed Cholesky update: a new iSAM2 with QR over the whole graph, from iSAM2's
+        last estimate (which a failed update leaves in place) and the new variables' guesses."""
         reason = str(error).strip().splitlines()[0]
         self.warnings.append(f"iSAM2 (Cholesky) failed: {reason}; rebuilt with QR from the current estimate")
+        if self._estimate is None:
+            estimate = self.isam.calculateEstimate()
+            for key in self._new_values.keys():
+                if not estimate.exists(key):
+                    estimate.insert(key, self._new_values.atPose2(key) if key_dim(key) == 3 else self._new_values.atPoint2(key))
+            self._estimate = estimate
         self.isam = self._new_isam2("qr")
-        self.isam.update(self.graph, self.estimate)
+        self.isam.update(self.graph, self._estimate)
 
     def add(self, factor: gtsam.NonlinearFactor) -> None:
         self.graph.add(factor)
@@ -55,10 +91,12 @@ class IncrementalGraph:
     def insert(self, key: int, value) -> None:
         """Add a new variable with its initial guess (visible in :attr:`estimate` at once)."""
         self._new_values.insert(key, value)
-        self.estimate.insert(key, value)
+        self._keys.add(key)
+        if self._estimate is not None:
+            self._estimate.insert(key, value)
 
     def exists(self, key: int) -> bool:
-        return self.estimate.exists(key)
+        return key in self._keys
 
     def update(self) -> None:
         """Solve with the queued factors and values."""
@@ -72,9 +110,9 @@ class IncrementalGraph:
             except RuntimeError as e:  # IndeterminantLinearSystem: Cholesky on a near-singular system
                 self._rebuild_with_qr(e)
             self._rebuild = False
-            self.estimate = self.isam.calculateEstimate()
+            self._estimate = None  # read from iSAM2 when asked
         else:
-            self.estimate = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate).optimize()
+            self._estimate = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate).optimize()
         self._new_graph = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
 
@@ -84,8 +122,9 @@ class IncrementalGraph:
         the move (a loop closure) is usually not in the graph yet, and a solve without it would
         move the variables straight back. iSAM2, which cannot take a new linearisation point,
         is rebuilt at that update."""
+        estimate = self.estimate
         for key, value in values.items():
-            self.estimate.update(key, value)
+            estimate.update(key, value)
             if self._new_values.exists(key):
                 self._new_values.update(key, value)
         self._rebuild = self.solver == "isam2"
@@ -98,7 +137,7 @@ class IncrementalGraph:
         params.setRelativeErrorTol(1e-6)  # from the incremental solution, a polish: 1e-10 cost 3 more iterations at 10k landmarks
         optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate, params)
         initial_error = self.graph.error(self.estimate)
-        self.estimate = optimizer.optimize()
+        self._estimate = optimizer.optimize()
         return {"initial_error": initial_error, "final_error": self.graph.error(self.estimate),
                 "iterations": optimizer.iterations()}
 

@@ -123,7 +123,7 @@ class FusionStrategy(ABC):
 
     def base(self, i: int) -> np.ndarray:
         """``(3,)`` the current estimate of ``B_i``."""
-        return from_pose2(self.graph.estimate.atPose2(base_key(i)))
+        return from_pose2(self.graph.pose(base_key(i)))
 
     # ------------------------------------------------------------------ building the graph
     def add_submap(self, state: np.ndarray, cov: np.ndarray, global_ids: np.ndarray, landmark_covs: np.ndarray) -> None:
@@ -282,12 +282,11 @@ class JointFusion(FusionStrategy):
         moved = {}
         for g in landmark_ids:
             if self.graph.exists(landmark_key(g)):
-                xy = self.graph.estimate.atPoint2(landmark_key(g))
-                moved[landmark_key(g)] = transform_points(correction, np.asarray(xy)[None])[0]
+                moved[landmark_key(g)] = transform_points(correction, self.graph.point(landmark_key(g))[None])[0]
         return moved
 
     def _smoothing_landmarks(self, j):
-        return {g: self.graph.estimate.atPoint2(landmark_key(g)) for g in self._submaps[j].global_ids.tolist()}
+        return {g: self.graph.point(landmark_key(g)) for g in self._submaps[j].global_ids.tolist()}
 
     def landmark_cross_covariances(self, canonical, covariances):
         """Every pair of landmarks of one submap factor, with the cross block of that factor's
