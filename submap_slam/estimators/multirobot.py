@@ -35,6 +35,7 @@ streams and the robot-to-robot detections, which the estimator contract does not
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -150,6 +151,7 @@ class _Robot:
     hypotheses: list = field(default_factory=list)  # map matches so far: {own id: global id}
     inserted: dict = field(default_factory=dict)  # front global id → global id used in the graph
     next_try: float = -math.inf  # time of the next attempt to anchor by detections
+    first_poses: list = field(default_factory=list)  # first run pose of each handled submap (for bisection)
 
 
 class MultiRobotEstimator:
@@ -175,6 +177,7 @@ class MultiRobotEstimator:
         self.graph = MultiRobotGraph(setups[0].initial_pose, setups[0].initial_cov, self.config.solver)
         self.robots[0].anchor = Anchor(0.0, "start", np.zeros(3), np.zeros((3, 3)))
         self.detections: list[_Detection] = []
+        self._unused: list[_Detection] = []  # detections not yet factors (nor gated out)
         self.alias: dict[int, int] = {}  # global landmark id → the id it was merged into
         self.time = 0.0
         self.counts: dict[str, int] = {}
@@ -203,6 +206,7 @@ class MultiRobotEstimator:
         det = _Detection(time, observer, target, np.asarray(z, float), (o.steps, t.steps),
                          (o.front.current_pose(), t.front.current_pose()))
         self.detections.append(det)
+        self._unused.append(det)
         self._count("robot_detections")
         for r in (observer, target):
             if self.robots[r].anchor is None and self.robots[r].pending is None:
@@ -217,6 +221,7 @@ class MultiRobotEstimator:
         while state.seen < len(state.front.submaps):
             submap = state.front.submaps[state.seen]
             state.seen += 1
+            state.first_poses.append(submap.first_pose)
             if state.anchor is not None:
                 self._insert(robot, submap)
                 if not self.known:
@@ -416,7 +421,7 @@ class MultiRobotEstimator:
         state = self.robots[robot]
         if state.pending is None:
             return
-        ready = [d for d in self.detections if robot in (d.observer, d.target) and not d.used
+        ready = [d for d in self._unused if robot in (d.observer, d.target) and not d.used
                  and self._locate(robot, d.pose_index[0 if d.observer == robot else 1]) is not None
                  and self._located_in_graph(d.target if d.observer == robot else d.observer,
                                             d.pose_index[1 if d.observer == robot else 0])]
@@ -428,11 +433,12 @@ class MultiRobotEstimator:
     def _locate(self, robot: int, k: int):
         """The closed submap of robot ``robot`` holding its run pose ``k``, with the local pose
         and its covariance, or ``None``."""
-        for s in self.robots[robot].front.submaps:
-            if s.first_pose <= k <= s.first_pose + len(s.poses) - 1:
-                i = k - s.first_pose
-                return s.index, s.poses[i], s.pose_covs[i]
-        return None
+        submaps = self.robots[robot].front.submaps
+        j = bisect.bisect_right(self.robots[robot].first_poses, k) - 1
+        if j < 0 or j >= len(submaps) or k > submaps[j].first_pose + len(submaps[j].poses) - 1:
+            return None
+        s = submaps[j]
+        return s.index, s.poses[k - s.first_pose], s.pose_covs[k - s.first_pose]
 
     def _located_in_graph(self, robot: int, k: int) -> bool:
         where = self._locate(robot, k) if self.robots[robot].anchor is not None else None
@@ -440,9 +446,9 @@ class MultiRobotEstimator:
 
     def _add_detection_factors(self) -> None:
         gate = chi2.ppf(self.config.detection_gate, 2)
-        for d in self.detections:
-            if d.used:
-                continue
+        waiting = [d for d in self._unused if not d.used]
+        self._unused = waiting
+        for d in waiting:
             a, b = self._locate(d.observer, d.pose_index[0]), self._locate(d.target, d.pose_index[1])
             if a is None or b is None or not (self._located_in_graph(d.observer, d.pose_index[0])
                                               and self._located_in_graph(d.target, d.pose_index[1])):
