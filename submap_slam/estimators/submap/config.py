@@ -38,6 +38,13 @@ class LoopClosureConfig(BaseModel):
             mutually consistent closures (:mod:`~submap_slam.association.pcm`; ``nn`` mode).
         pcm_confidence: χ²₃ confidence of the pairwise cycle test.
         pcm_window: each new closure is compared with this many closures proposed before it.
+        prior_agreement_confidence: χ²₃ confidence of the test of a match against its prior: the
+            transform fitted to the pairings alone and the relative pose from the submap graph
+            are two independent estimates of one pose, so their difference, under the sum of
+            their covariances, must pass χ²₃ at this confidence. The pairings are each gated by
+            the prior, but a handful of them can still fit a transform far from it (a grid turned
+            by 180°, a shift by one lattice step under a loose prior). A wrong closure costs the
+            whole map and a missed one only a constraint: hence a small false-rejection rate.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -54,6 +61,7 @@ class LoopClosureConfig(BaseModel):
     pcm: bool = True
     pcm_confidence: float = Field(0.999, gt=0, lt=1)
     pcm_window: int = Field(30, ge=1)
+    prior_agreement_confidence: float = Field(1 - 1e-6, gt=0, lt=1)
 
     @property
     def min_matched(self) -> int:

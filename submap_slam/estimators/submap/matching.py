@@ -32,12 +32,12 @@ from ...association.ccda import fit_se2, match_maps
 from ...association.jcbb import jcbb_match_maps
 from ...association.pcm import LoopClosureHypothesis, PairwiseConsistency, SubmapChain
 from ...fusion.strategies import FusionStrategy
-from ...geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points
+from ...geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points, wrap_angle
 from .config import SubmapConfig
 from .record import Submap
 from .relocalisation import UnanchoredPieces
 
-__all__ = ["SubmapMatcher"]
+__all__ = ["SubmapMatcher", "prior_disagreement"]
 
 
 class SubmapMatcher:
@@ -262,8 +262,14 @@ class SubmapMatcher:
         if prior is None:
             return match_maps(*args, lc.ccda)
         if lc.matcher == "jcbb":
-            return jcbb_match_maps(*args, lc.jcbb, prior=prior, prior_cov=prior_cov)
-        return match_maps(*args, lc.ccda, prior=prior, prior_cov=prior_cov)
+            match, info = jcbb_match_maps(*args, lc.jcbb, prior=prior, prior_cov=prior_cov)
+        else:
+            match, info = match_maps(*args, lc.ccda, prior=prior, prior_cov=prior_cov)
+        if match is not None:
+            info["prior_d2"] = d2 = prior_disagreement(match.transform, match.covariance, prior, prior_cov)
+            if d2 > chi2.ppf(lc.prior_agreement_confidence, 3):
+                return None, {**info, "reason": "disagrees with the relative-pose prior"}
+        return match, info
 
     def _merge(self, g_new: int, g_old: int) -> None:
         """Two existing global landmarks are one object: one id from now on, if the fusion strategy can express it."""
@@ -291,6 +297,15 @@ class SubmapMatcher:
             self.counts["loop_accepted"] += 1
             self.graph.add_edge(i, j, rel=transform, cov=cov, kind="loop")
             self.fusion.add_loop_closure(i, j, transform, cov)
+
+
+def prior_disagreement(transform: np.ndarray, cov: np.ndarray, prior: np.ndarray, prior_cov: np.ndarray) -> float:
+    """Squared Mahalanobis distance between a fitted relative pose ``(3,)`` (covariance ``(3, 3)``)
+    and an independent prior of it ``(3,)`` (``(3, 3)``): ``δᵀ (Σ + Σ_prior)⁻¹ δ``, ``δ`` the
+    difference with its heading wrapped; χ²₃ when both are right."""
+    delta = np.asarray(transform, dtype=float) - np.asarray(prior, dtype=float)
+    delta[2] = wrap_angle(delta[2])
+    return float(delta @ np.linalg.solve(np.asarray(cov) + np.asarray(prior_cov), delta))
 
 
 def _gated_assignment(points_a, covs_a, points_b, covs_b, gate: float) -> list[tuple[int, int]]:
