@@ -37,8 +37,19 @@ import time
 from pathlib import Path
 from typing import Any
 
-from submap_slam.bench import (SCALING_WORLD, add_child_options, benchmark_parser, cpus_line, default_text,
-                               load_text, machine_info, run_child, serve_child, versions_text, write_json)
+from submap_slam.bench import (
+    SCALING_WORLD,
+    add_child_options,
+    benchmark_parser,
+    cpus_line,
+    default_text,
+    load_text,
+    machine_info,
+    run_child,
+    serve_child,
+    versions_text,
+    write_json,
+)
 
 SIZES = (10, 30, 60)
 MODES = ("known", "nn")
@@ -200,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     local_world = QUICK_LOCAL_WORLD if args.quick else LOCAL_WORLD
     e2e_world = QUICK_E2E_WORLD if args.quick else E2E_WORLD
     info, t_start = machine_info(), time.perf_counter()
+    after_commit = subprocess.run(["git", "-C", str(Path(__file__).resolve().parents[1]), "describe", "--always",
+                                   "--dirty"], capture_output=True, text=True, check=False).stdout.strip() or "unknown"
     local_rows: list[dict[str, Any]] = []
     e2e_rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -230,29 +243,31 @@ def main(argv: list[str] | None = None) -> int:
     local_table = markdown_table(local_rows, LOCAL_COLUMNS)
     e2e_table = markdown_table(e2e_rows, E2E_COLUMNS) if e2e_rows else "(not run)"
     settings = {"quick": args.quick, "before": args.before, "e2e": args.e2e, "seed": args.seed, "world": SCALING_WORLD,
-                "local_world": local_world, "e2e_world": e2e_world, "sizes": list(SIZES), "targets": TARGETS}
+                "local_world": local_world, "e2e_world": e2e_world, "sizes": list(SIZES), "targets": TARGETS,
+                "after_commit": after_commit}
     lines = [
         "# Local EKF step: cost before and after",
         "",
-        f"`python benchmarks/local_step.py{' --quick' if args.quick else ''}"
-        f"{f' --before {args.before}' if args.before else ''}{f' --e2e {args.e2e}' if args.e2e != 'both' else ''}`. \"before\": the library of git revision "
-        f"`{args.before}`; \"after\": the working tree. Ratios are from this one run.",
+        (f"`python benchmarks/local_step.py{' --quick' if args.quick else ''}"
+         f"{f' --before {args.before}' if args.before else ''}{f' --e2e {args.e2e}' if args.e2e != 'both' else ''}`. "
+         f"\"before\": the library of git revision `{args.before}`; \"after\": the working tree at "
+         f"`{settings['after_commit']}`. Ratios are from this one run."),
         "",
-        f"## Local step (procedural world, {local_world[0]} landmarks, {local_world[1]} steps; `ekf` restarted "
-        "at the origin when its map reaches the size)",
+        (f"## Local step (procedural world, {local_world[0]} landmarks, {local_world[1]} steps; `ekf` restarted "
+         "at the origin when its map reaches the size)"),
         "",
         local_table,
         "",
-        f"Target: median ≤ {TARGETS['local_median_ms']} ms at 30 landmarks. CPU: the thread's CPU clock around "
-        "each `process` call (other processes on the machine inflate the wall clock more).",
+        (f"Target: median ≤ {TARGETS['local_median_ms']} ms at 30 landmarks. CPU: the thread's CPU clock around "
+         "each `process` call (other processes on the machine inflate the wall clock more)."),
         "",
         f"## End to end (`runner.run(\"submap\", …)`, procedural world, {e2e_world[0]} landmarks, {e2e_world[1]} steps)",
         "",
         e2e_table,
         "",
-        f"Targets: total ≤ {TARGETS['e2e_total_s']:.0f} s, worst step ≤ {TARGETS['e2e_worst_step_ms']:.0f} ms. "
-        "*finalize* = total − steps (the global solve and covariances, `fusion/`); the worst steps are "
-        "submap closures (refinement, fusion update, loop matching), not local filter steps.",
+        (f"Targets: total ≤ {TARGETS['e2e_total_s']:.0f} s, worst step ≤ {TARGETS['e2e_worst_step_ms']:.0f} ms. "
+         "*finalize* = total − steps (the global solve and covariances, `fusion/`); the worst steps are "
+         "submap closures (refinement, fusion update, loop matching), not local filter steps."),
         "",
         "## Machine",
         "",
