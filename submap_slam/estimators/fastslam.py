@@ -25,8 +25,11 @@ One step, for every particle at once:
 4. **Landmark EKFs** of the matched landmarks are updated at the sampled pose (Joseph form);
    new landmarks are initialised by the inverse model, ``P = G_z R G_zᵀ``.
 5. **Existence** (``nn``): a landmark counts the scans that saw it (``hits``) and those that
-   predicted it in view (``sensor.in_view``) at the sampled pose and did not (``misses``); it is
-   pruned when ``misses > hits`` (negative evidence).
+   predicted it in view (``sensor.in_view``) at the sampled pose and did not (``misses``); a
+   tentative one (fewer than ``confirm_after`` hits) is pruned when ``misses > hits`` (negative
+   evidence). Confirmed landmarks are kept: where the sensor model's view is wider than the real
+   sensor's (the I-SLSJF logs' ``max_range`` is their largest range), pruning them too removed
+   22 of the 28 real landmarks of the 535-step world.
 6. **Resampling**, systematic (low variance), when ``N_eff = 1/Σ w²`` falls below
    ``resample_threshold · M``.
 
@@ -87,7 +90,8 @@ class FastSLAMConfig(BaseModel):
         association: ``nn`` (per-particle maximum likelihood) or ``known``.
         resample_threshold: resample when ``N_eff < resample_threshold · M`` (0.5, the toolbox's
             and Montemerlo's choice; 1: every step; 0: never).
-        confirm_after: ``nn``: scans that must have seen a landmark for it to be in the map.
+        confirm_after: ``nn``: scans that must have seen a landmark for it to be in the map and
+            to be safe from pruning.
         search_margin: m, landmarks up to ``max_range + search_margin`` from a particle are
             association candidates (the block boxes are tested against it).
         block_size: landmarks per shared storage block.
@@ -437,7 +441,7 @@ class _FastSLAM(Estimator):
             missed = valid & ~used & self.setup.sensor.in_view(z_hat.reshape(-1, 2)).reshape(M, C)
             misses = misses + missed
             changed |= missed
-        alive = misses <= hits
+        alive = (misses <= hits) | (hits >= self.config.confirm_after)  # only tentative landmarks are pruned
         self.counts["pruned"] += int(np.count_nonzero(changed & ~alive))
         self.maps.set(rows[changed], slots[changed], mean=lm[changed], cov=P[changed], hits=hits[changed],
                       misses=misses[changed], alive=alive[changed])
