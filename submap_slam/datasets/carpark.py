@@ -61,9 +61,9 @@ from ..features import (
 from ..geometry import align_se2, transform_points
 from ..models import AckermannLaserModel, RangeBearingSensor
 from ..stream import UNKNOWN_ID, Dataset, Observations, PositionReference, Step
+from .mat_files import mat_numeric, mat_variable, mat_vector, require_increasing
 from .parsing import DataFileError
 from .paths import find_data, require_dir, require_file, resolve_data_path
-from .victoria_park import _increasing, _numeric, _variable, _vector
 from .zero_order_hold import SAME_TIME, hold_steps, snap_times
 
 __all__ = [
@@ -132,23 +132,23 @@ def read_carpark(path: str | os.PathLike[str]) -> CarparkLog:
     folder = require_dir(path, "car-park folder", f"{LOG_FILE} and {BEACON_FILE}")
     log = folder / LOG_FILE
     mat = _load_mat(log)
-    scan_times = _vector(log, mat, "TimeLaser")
-    _increasing(log, "TimeLaser", scan_times, "s")
-    ranges = _numeric(log, "Laser", _variable(log, mat, "Laser"), (len(scan_times), BEAMS))
+    scan_times = mat_vector(log, mat, "TimeLaser")
+    require_increasing(log, "TimeLaser", scan_times, "s")
+    ranges = mat_numeric(log, "Laser", mat_variable(log, mat, "Laser"), (len(scan_times), BEAMS))
     if np.any(ranges < 0):
         scan, beam = np.argwhere(ranges < 0)[0].tolist()
         raise DataFileError(log, None, f"variable 'Laser': negative range {ranges[scan, beam]!r} at scan {scan}, beam {beam}")
-    intensity = _numeric(log, "Intensity", _variable(log, mat, "Intensity"), (len(scan_times), BEAMS))
-    control_times = _vector(log, mat, "Time_VS")
-    _increasing(log, "Time_VS", control_times, "s")
-    speed = _vector(log, mat, "Velocity", len(control_times))
-    steer = _vector(log, mat, "Steering", len(control_times))
-    gps_times = _vector(log, mat, "TimeGPS")
-    _increasing(log, "TimeGPS", gps_times, "s")
-    east = _vector(log, mat, "GPSLon", len(gps_times))
-    north = _vector(log, mat, "GPSLat", len(gps_times))
+    intensity = mat_numeric(log, "Intensity", mat_variable(log, mat, "Intensity"), (len(scan_times), BEAMS))
+    control_times = mat_vector(log, mat, "Time_VS")
+    require_increasing(log, "Time_VS", control_times, "s")
+    speed = mat_vector(log, mat, "Velocity", len(control_times))
+    steer = mat_vector(log, mat, "Steering", len(control_times))
+    gps_times = mat_vector(log, mat, "TimeGPS")
+    require_increasing(log, "TimeGPS", gps_times, "s")
+    east = mat_vector(log, mat, "GPSLon", len(gps_times))
+    north = mat_vector(log, mat, "GPSLat", len(gps_times))
     beacon_path = folder / BEACON_FILE
-    beacons = _numeric(beacon_path, "estbeac", _variable(beacon_path, _load_mat(beacon_path), "estbeac"), (None, 2))
+    beacons = mat_numeric(beacon_path, "estbeac", mat_variable(beacon_path, _load_mat(beacon_path), "estbeac"), (None, 2))
     return CarparkLog(folder, scan_times, ranges, intensity, control_times, np.column_stack([speed, steer]),
                       gps_times, np.column_stack([east, north]), beacons)
 

@@ -97,6 +97,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..geometry import wrap_angle
 from ..models import AckermannLaserModel, RangeBearingSensor
 from ..stream import UNKNOWN_ID, Dataset, Observations, PositionReference, Step
+from .mat_files import mat_numeric, mat_variable, mat_vector, require_increasing
 from .parsing import DataFileError
 from .paths import find_data, require_dir, require_file, resolve_data_path
 from .zero_order_hold import SAME_TIME, hold_steps, snap_times
@@ -178,50 +179,6 @@ def _load_mat(path: Path) -> dict[str, Any]:
         raise DataFileError(path, None, f"not a MATLAB .mat file scipy can read ({err})") from None
 
 
-def _variable(path: Path, mat: dict[str, Any], name: str) -> np.ndarray:
-    if name not in mat:
-        present = ", ".join(sorted(k for k in mat if not k.startswith("__"))) or "none"
-        raise DataFileError(path, None, f"variable {name!r} is missing (variables present: {present})")
-    return mat[name]
-
-
-def _numeric(path: Path, name: str, value: np.ndarray, shape: tuple[int | None, int | None]) -> np.ndarray:
-    """``value`` as a finite float matrix of ``shape`` (``None``: any length)."""
-    value = np.asarray(value)
-    if value.dtype.kind not in "iuf" or value.ndim != 2 or any(
-        want is not None and got != want for got, want in zip(value.shape, shape)
-    ):
-        want = "×".join("N" if s is None else str(s) for s in shape)
-        raise DataFileError(
-            path, None, f"variable {name!r} is {value.dtype} of shape {value.shape}; expected a numeric {want} matrix"
-        )
-    value = value.astype(float)
-    bad = ~np.isfinite(value)
-    if bad.any():
-        raise DataFileError(path, None, f"variable {name!r} has a non-finite value at index {np.argwhere(bad)[0].tolist()}")
-    return value
-
-
-def _vector(path: Path, mat: dict[str, Any], name: str, length: int | None = None) -> np.ndarray:
-    """A 1×N or N×1 numeric variable as ``(N,)`` floats (N = ``length`` when given)."""
-    value = np.asarray(_variable(path, mat, name))
-    shape = (1, length) if value.ndim == 2 and value.shape[0] == 1 else (length, 1)
-    return _numeric(path, name, value, shape).ravel()
-
-
-def _increasing(path: Path, name: str, t: np.ndarray, unit: str) -> None:
-    step = np.diff(t)
-    if np.any(step <= 0):
-        i = int(np.flatnonzero(step <= 0)[0]) + 1
-        raise DataFileError(
-            path,
-            None,
-            f"variable {name!r}: sample {i} ({float(t[i])!r} {unit}) is not after sample {i - 1} "
-            f"({float(t[i - 1])!r} {unit}); "
-            "expected strictly increasing times",
-        )
-
-
 def _detections(path: Path, cells: np.ndarray, num_scans: int) -> tuple[np.ndarray, np.ndarray]:
     """The ``zt`` cells as ``(offsets (m + 1,), detections (d, 3))``."""
     if cells.dtype != object or cells.size != num_scans or cells.ndim != 2 or 1 not in cells.shape:
@@ -236,7 +193,7 @@ def _detections(path: Path, cells: np.ndarray, num_scans: int) -> tuple[np.ndarr
         if cell.size == 0:
             blocks.append(np.zeros((0, 3)))
             continue
-        z = _numeric(path, f"zt{{{i + 1}}}", cell, (3, None)).T
+        z = mat_numeric(path, f"zt{{{i + 1}}}", cell, (3, None)).T
         if np.any(z[:, 0] <= 0) or np.any((z[:, 1] < 0) | (z[:, 1] > math.pi)) or np.any(z[:, 2] < 0):
             raise DataFileError(
                 path,
@@ -261,20 +218,20 @@ def read_victoria_park(path: str | os.PathLike[str]) -> VictoriaParkLog:
     folder = require_dir(path, "Victoria Park folder", f"{LOG_FILE} and {GPS_FILE}")
     log_path = folder / LOG_FILE
     mat = _load_mat(log_path)
-    control_times = _vector(log_path, mat, "time")
+    control_times = mat_vector(log_path, mat, "time")
     n = len(control_times)
-    controls = _numeric(log_path, "u", _variable(log_path, mat, "u"), (2, n)).T.copy()
-    _increasing(log_path, "time", control_times, "s")
-    scan_times = _vector(log_path, mat, "TLsr")
-    _increasing(log_path, "TLsr", scan_times, "s")
-    offsets, detections = _detections(log_path, np.asarray(_variable(log_path, mat, "zt")), len(scan_times))
+    controls = mat_numeric(log_path, "u", mat_variable(log_path, mat, "u"), (2, n)).T.copy()
+    require_increasing(log_path, "time", control_times, "s")
+    scan_times = mat_vector(log_path, mat, "TLsr")
+    require_increasing(log_path, "TLsr", scan_times, "s")
+    offsets, detections = _detections(log_path, np.asarray(mat_variable(log_path, mat, "zt")), len(scan_times))
 
     gps_path = folder / GPS_FILE
     gps = _load_mat(gps_path)
-    gps_ms = _vector(gps_path, gps, "timeGps")
-    _increasing(gps_path, "timeGps", gps_ms, "ms")
-    east = _vector(gps_path, gps, "Lo_m", len(gps_ms))
-    north = _vector(gps_path, gps, "La_m", len(gps_ms))
+    gps_ms = mat_vector(gps_path, gps, "timeGps")
+    require_increasing(gps_path, "timeGps", gps_ms, "ms")
+    east = mat_vector(gps_path, gps, "Lo_m", len(gps_ms))
+    north = mat_vector(gps_path, gps, "La_m", len(gps_ms))
     return VictoriaParkLog(
         path=folder,
         control_times=control_times,
