@@ -221,3 +221,21 @@ def test_mrclam_multi_refuses_a_robot_number_and_bad_robot_lists(tmp_path):
         load_multirobot(f"mrclam:{tmp_path / 'mr'}#1")
     with pytest.raises(ValueError, match="robots"):
         load_multirobot(f"mrclam:{tmp_path / 'mr'}", options={"robots": (1, 1)})
+
+
+def test_robot_detection_factor_with_zero_local_poses_is_gtsams_bearing_range_factor():
+    """An independent implementation: GTSAM's BearingRangeFactorPose2 (bearing, range order)."""
+    import gtsam
+
+    rng = np.random.default_rng(3)
+    ko, kt = robot_base_key(0, 1), robot_base_key(2, 5)
+    z, R = np.array([2.0, 0.4]), np.diag([0.1**2, 0.02**2])
+    ours = robot_detection_factor(ko, kt, np.zeros(3), np.zeros(3), z, R)
+    theirs = gtsam.BearingRangeFactorPose2(ko, kt, gtsam.Rot2(z[1]), z[0], gtsam.noiseModel.Diagonal.Sigmas([0.02, 0.1]))
+    for _ in range(5):
+        values = gtsam.Values()
+        values.insert(ko, gtsam.Pose2(*rng.normal(size=3)))
+        values.insert(kt, gtsam.Pose2(*rng.normal(size=3)))
+        assert ours.error(values) == pytest.approx(theirs.error(values), rel=1e-9)
+        np.testing.assert_allclose(ours.linearize(values).information(), theirs.linearize(values).information(),
+                                   rtol=1e-6, atol=1e-8)

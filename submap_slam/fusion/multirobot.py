@@ -231,8 +231,10 @@ def batch_multirobot(start: np.ndarray, start_cov: np.ndarray, guesses: Sequence
     Every pose of every robot and every landmark is a variable: a prior on robot 0's pose 0
     (``start``, ``start_cov``), one odometry factor per step, one range-bearing factor per
     landmark detection (:func:`~.slam_factors.detection_factors`) and one
-    :func:`robot_detection_factor` per robot-to-robot detection (local poses zero, noise
-    ``robot_R``). The other robots' starts have no prior.
+    robot-to-robot detection (:func:`robot_detection_factor` with zero local poses, as GTSAM's
+    ``BearingRangeFactorPose2``: a Python factor costs a copy of all values per call, which on
+    75 000 poses made each iteration minutes long; noise ``robot_R``). The other robots' starts
+    have no prior.
 
     Args:
         guesses: per robot ``(K_r + 1, 3)`` initial poses, world frame (e.g. a multi-robot estimate).
@@ -266,9 +268,10 @@ def batch_multirobot(start: np.ndarray, start_cov: np.ndarray, guesses: Sequence
             graph.add(f)
     for g, xy in landmarks.items():
         values.insert(landmark_key(g), np.asarray(xy, float))
-    zero = np.zeros(3)
-    for o, k_o, t, k_t, z in robot_detections:
-        graph.add(robot_detection_factor(multirobot_pose_key(o, k_o), multirobot_pose_key(t, k_t), zero, zero, z, robot_R))
+    noise = gaussian(np.asarray(robot_R, float)[::-1, ::-1], 0.0)  # GTSAM's order: bearing, range
+    for o, k_o, t, k_t, z in robot_detections:  # robot_detection_factor with zero local poses, in C++
+        graph.add(gtsam.BearingRangeFactorPose2(multirobot_pose_key(o, k_o), multirobot_pose_key(t, k_t),
+                                                gtsam.Rot2(float(z[1])), float(z[0]), noise))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
     params.setRelativeErrorTol(1e-8)
