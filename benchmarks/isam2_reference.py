@@ -130,7 +130,7 @@ def measure(steps: int | None, config: dict[str, Any]) -> dict[str, Any]:
         "ratio": ours.total_time / hand["total_s"],
         "batch": {"total_s": batch.total_time, "final_error": batch.diagnostics.get("final_error")},
         "isam2_diagnostics": {k: d.get(k) for k in ("final_iterations", "final_error", "error_after_last_step",
-                                                     "covariance_method", "cartesian_factors", "warnings")},
+                                                     "covariance_method", "warnings")},
         "step_times": {"hand": hand["step_times"].tolist(), "ours": ours.step_times.tolist()},
     }
 

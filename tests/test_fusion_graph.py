@@ -66,3 +66,30 @@ def test_a_failed_cholesky_update_is_redone_with_qr_and_reported():
     reference.optimize_batch()
     for i in range(5):
         assert graph.estimate.atPose2(base_key(i)).equals(reference.estimate.atPose2(base_key(i)), 1e-5)
+
+
+def test_single_variables_read_after_an_update_are_the_full_estimates():
+    """After an iSAM2 update the estimate is read from iSAM2 only when asked: pose() and point()
+    of one variable, and a variable added since, agree with the whole estimate read later."""
+    from submap_slam.fusion.conversions import landmark_key
+
+    graph = IncrementalGraph("isam2")
+    chain(graph, 4)  # every step updated
+    lm = landmark_key(0)
+    graph.add(gtsam.BearingRangeFactor2D(base_key(4), lm, gtsam.Rot2.fromAngle(0.3), 2.0,
+                                         gtsam.noiseModel.Isotropic.Sigma(2, 0.1)))
+    graph.insert(lm, np.array([5.0, 1.0]))
+    assert graph.exists(lm) and not graph.exists(landmark_key(1))
+    np.testing.assert_array_equal(graph.point(lm), [5.0, 1.0])  # the guess, not yet solved
+    graph.update()
+    singles = [graph.pose(base_key(i)) for i in range(5)]
+    point = graph.point(lm)
+    graph.insert(base_key(5), gtsam.Pose2(9.0, 9.0, 0.0))  # after the update, before reading the estimate
+    assert graph.pose(base_key(5)).equals(gtsam.Pose2(9.0, 9.0, 0.0), 0.0)
+    whole = graph.estimate
+    assert whole.size() == 7
+    for i, pose in enumerate(singles):
+        assert pose.equals(whole.atPose2(base_key(i)), 1e-12)
+    np.testing.assert_allclose(point, whole.atPoint2(lm), atol=1e-12)
+    assert not np.allclose(point, [5.0, 1.0])  # solved: it moved
+    assert whole.atPose2(base_key(5)).equals(gtsam.Pose2(9.0, 9.0, 0.0), 0.0)

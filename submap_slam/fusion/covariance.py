@@ -20,6 +20,7 @@ read off: exactly what :func:`factor_joint_covariances` returns.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import gtsam
 import numpy as np
@@ -28,8 +29,10 @@ from scipy.linalg import solve_triangular
 __all__ = ["factor_joint_covariances", "key_dim"]
 
 
+@lru_cache(maxsize=None)
 def key_dim(key: int) -> int:
-    """Tangent dimension of a project variable: 3 for a pose (``x``, ``b``), 2 for a landmark (``l``)."""
+    """Tangent dimension of a project variable: 3 for a pose (``x``, ``b``), 2 for a landmark (``l``).
+    Cached: the covariance pass asks it for every key of every clique (a ``gtsam.Symbol`` each)."""
     return 3 if gtsam.Symbol(key).chr() in (ord("x"), ord("b")) else 2
 
 
