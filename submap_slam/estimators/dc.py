@@ -16,7 +16,7 @@ with its predecessor:
   (sequential map joining): a join of O(n²) at every closing, O(n³) in total like the EKF.
 
 Association at a join: the features of B (in B's frame, whose origin is A's robot) are paired
-with A's by their dataset ids in known mode, otherwise by JCBB or CCDA between A's features
+with A's by their dataset ids in known mode, otherwise by CCDA (default) or JCBB between A's features
 expressed in A's robot frame (marginal covariances relative to the robot, where A is
 certain) and B's; matched pairs are merged (B's label becomes an alias of A's).
 
@@ -64,7 +64,8 @@ class DCConfig(BaseModel):
         keep_bases: keep the base of every local map in the joined maps (3 state numbers per
             local map), so that ``finalize`` puts each local path on its base in the final map;
             otherwise the trajectory is the filtered pose of every step.
-        matcher: association between two maps without ids: ``jcbb`` or ``ccda``.
+        matcher: association between two maps without ids: ``ccda`` (default: on the first 300 s
+            of raw Victoria Park it leaves 133 landmarks, the plain EKF 129, JCBB 225) or ``jcbb``.
         jcbb: its settings.
         ccda: its settings.
     """
@@ -75,7 +76,7 @@ class DCConfig(BaseModel):
     closing: ClosingPolicy = Field(default_factory=ClosingPolicy)
     schedule: Literal["tree", "sequential"] = "tree"
     keep_bases: bool = True
-    matcher: Literal["jcbb", "ccda"] = "jcbb"
+    matcher: Literal["jcbb", "ccda"] = "ccda"
     jcbb: JCBBMatchConfig = Field(default_factory=JCBBMatchConfig)
     ccda: CCDAConfig = Field(default_factory=CCDAConfig)
 
@@ -105,7 +106,7 @@ def relative_features(m: StochasticMap) -> tuple[np.ndarray, np.ndarray]:
 
 def match_features(a: StochasticMap, b: StochasticMap, config: DCConfig) -> np.ndarray:
     """Pair B's features with A's without labels, B's base being A's robot: ``config.matcher``
-    (JCBB or CCDA) between A's features in A's robot frame (:func:`relative_features`) and B's,
+    (CCDA or JCBB) between A's features in A's robot frame (:func:`relative_features`) and B's,
     under the exact prior "B's frame is A's robot". Returns ``(m, 2)`` slots (in A, in B),
     empty when the matcher accepts no match."""
     if a.num_features == 0 or b.num_features == 0:
