@@ -20,9 +20,13 @@ class IncrementalGraph:
     ``solver="isam2"`` feeds iSAM2 only the new factors and values (each key inserted once);
     ``solver="lm"`` re-solves the whole graph with Levenberg–Marquardt from the current estimate.
     iSAM2 relinearises a variable whose update exceeds ``relinearize_threshold``, checking every
-    ``relinearize_skip`` updates: each relinearisation of a Python factor is costly (GTSAM hands
-    it a copy of all values), and 0.1 / 10 halved the fusion time of a 1000-landmark run against
-    0.01 / 1; the final batch solve restores full accuracy.
+    ``relinearize_skip`` updates: 0.1 / 10 halved the fusion time of a 1000-landmark run against
+    0.01 / 1; the final batch solve restores full accuracy. (With GTSAM 4.3 a Python factor's
+    call does not copy the values: 7 µs per linearisation with 100 or 20 000 variables; the
+    cost of relinearising is the re-elimination, about half of the iSAM2 time of a
+    1000-landmark joint run, see ``docs/speed.md``.)
+    After an iSAM2 update the estimate is read only when asked (:attr:`estimate`, or one
+    variable by :meth:`pose` / :meth:`point`).
     :meth:`optimize_batch` runs LM on everything, whatever the solver.
     """
 
