@@ -10,6 +10,8 @@ computes the cells that are missing). Methods (``VARIANTS``):
 - ``submap/joint`` and ``submap/pose_graph``: submap SLAM with the two fusions, a submap closed
   at 30 landmarks or 500 steps (the step bound matters only on MRCLAM, whose 15 landmarks never
   fill a submap: one submap of the whole run would need a dense Hessian of every pose);
+- ``dc/tree``: Divide and Conquer SLAM, the same local maps joined by the EKF map-joining
+  equations in a binary tree (``docs/dc.md``; sequential joining is in ``benchmarks/dc.py``);
 - ``isam2/default``: GTSAM iSAM2 on the full problem, updated at every step;
 - ``batch/default``: batch Levenberg–Marquardt on the full problem, the accuracy ceiling.
 
@@ -97,6 +99,7 @@ def variants():
         Variant("ekf", {"association": KNOWN}, "known"),
         Variant("submap", {**submap, "fusion": "joint"}, "joint"),
         Variant("submap", {**submap, "fusion": "pose_graph"}, "pose_graph"),
+        Variant("dc", {"local": {"association": KNOWN}, "closing": CLOSING}, "tree"),
         Variant("isam2"),
         Variant("batch"),
     ]
