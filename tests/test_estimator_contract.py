@@ -16,7 +16,6 @@ import pytest
 
 from submap_slam.datasets import ToolboxWorldConfig, simulate
 from submap_slam.estimators import ESTIMATORS, EstimatorSetup, estimator_class, make_estimator
-from submap_slam.geometry import wrap_angle
 from submap_slam.runner import run
 from submap_slam.stream import UNKNOWN_ID, Dataset
 
@@ -156,29 +155,38 @@ def test_current_pose_during_the_run(name, mode, world):
             _assert_psd(cov[None], f"{name}/{mode} current_pose covariance at step {k}")
             error = np.hypot(*(pose[:2] - truth[k + 1, :2]))
             sigma = np.sqrt(np.trace(cov[:2, :2]))
-            assert error <= 0.5 + 6.0 * sigma, f"{name}/{mode} step {k}: {error:.2f} m off, σ {sigma:.2f} m"
+            if estimator_class(name).calibrated_covariance:
+                assert error <= 0.5 + 6.0 * sigma, f"{name}/{mode} step {k}: {error:.2f} m off, σ {sigma:.2f} m"
+            else:  # a particle spread: no σ bound; still this world's pose (a 100 m × 60 m loop)
+                assert error <= 2.0, f"{name}/{mode} step {k}: {error:.2f} m off"
 
 
-def _with_nan_detection(world: Dataset) -> tuple[Dataset, int]:
-    """``world`` with the range of the first detection of the 10th scan set to NaN; the
-    detection's index in stream order."""
+def _edit_first_detection(world: Dataset, nan: bool) -> tuple[Dataset, int]:
+    """``world`` with the first detection of the 10th scan given a NaN range (``nan``) or
+    deleted; the detection's index in stream order."""
     scans = [k for k, s in enumerate(world.steps) if len(s.observations)]
     k = scans[9]
     obs = world.steps[k].observations
-    bad = dataclasses.replace(obs, range=np.where(np.arange(len(obs)) == 0, np.nan, obs.range))
+    if nan:
+        edited = dataclasses.replace(obs, range=np.where(np.arange(len(obs)) == 0, np.nan, obs.range))
+    else:
+        edited = dataclasses.replace(obs, **{f.name: getattr(obs, f.name)[1:] for f in dataclasses.fields(obs)
+                                             if getattr(obs, f.name) is not None})
     steps = list(world.steps)
-    steps[k] = dataclasses.replace(steps[k], observations=bad)
+    steps[k] = dataclasses.replace(steps[k], observations=edited)
     index = sum(len(s.observations) for s in world.steps[:k])
     return dataclasses.replace(world, steps=steps), index
 
 
 @pytest.mark.parametrize("name,mode", CASES)
-def test_a_nan_detection_is_rejected_and_counted(name, mode, world, results):
-    bad_world, index = _with_nan_detection(world)
+def test_a_nan_detection_is_rejected_and_counted(name, mode, world):
+    """A NaN detection is dropped before it touches anything: the run equals the run without it."""
+    bad_world, index = _edit_first_detection(world, nan=True)
     r = run(name, bad_world, _config(name, mode))
     assert r.diagnostics["invalid_observations"] == 1
     assert r.observation_labels[index] == -1
     assert np.all(np.isfinite(r.poses))
-    clean = results(name, mode)  # one detection fewer: nearly the same run
-    assert np.abs(r.poses[:, :2] - clean.poses[:, :2]).max() < 0.5
-    assert np.abs(wrap_angle(r.poses[:, 2] - clean.poses[:, 2])).max() < 0.05
+    without, _ = _edit_first_detection(world, nan=False)
+    clean = run(name, without, _config(name, mode))
+    np.testing.assert_allclose(r.poses, clean.poses, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.landmarks.xy, clean.landmarks.xy, rtol=0, atol=1e-9)

@@ -1,7 +1,7 @@
 """Estimators: the contract, the registry, and one module per method.
 
 Importing this package registers every method in :data:`ESTIMATORS`: ``odometry``, ``ekf``,
-``submap``, ``batch`` and ``isam2``. A new method subclasses :class:`Estimator`, decorates
+``submap``, ``dc``, ``fastslam1``, ``fastslam2``, ``batch`` and ``isam2``. A new method subclasses :class:`Estimator`, decorates
 itself with :func:`register` and is imported here (see ``docs/architecture.md``).
 """
 
@@ -13,6 +13,7 @@ from .batch import BatchConfig, BatchEstimator
 from .isam2 import ISAM2Config, ISAM2Estimator
 from .submap import LoopClosureConfig, SubmapConfig, SubmapEstimator
 from .dc import DCConfig, DCEstimator
+from .fastslam import FastSLAM1Estimator, FastSLAM2Estimator, FastSLAMConfig
 
 __all__ = [
     "Estimator",
@@ -33,6 +34,9 @@ __all__ = [
     "LoopClosureConfig",
     "SubmapConfig",
     "SubmapEstimator",
+    "FastSLAMConfig",
+    "FastSLAM1Estimator",
+    "FastSLAM2Estimator",
     "DCConfig",
     "DCEstimator",
 ]

@@ -60,6 +60,10 @@ class Estimator(ABC):
     Config: ClassVar[type[BaseModel]]
     association_path: ClassVar[tuple[str, ...] | None] = None
     """Where the association mode lives in ``Config`` (e.g. ``("association",)``); ``None``: no choice."""
+    calibrated_covariance: ClassVar[bool] = True
+    """Whether the reported pose covariance is meant as the estimate's uncertainty. ``False`` for
+    a particle filter, whose covariance is the spread of its particles: it collapses on long runs
+    (Bailey et al. 2006), and the contract then checks the pose against an absolute bound only."""
 
     def __init__(self, setup: EstimatorSetup, config: BaseModel | dict | None = None):
         self.setup = setup

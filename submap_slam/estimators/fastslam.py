@@ -239,6 +239,8 @@ def _spread(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _FastSLAM(Estimator):
     """FastSLAM, with the proposal chosen by the subclass (``refine_proposal``)."""
 
+    calibrated_covariance = False  # the particle spread (docs/fastslam.md): optimistic on long runs
+
     Config = FastSLAMConfig
     association_path = ("association",)
     refine_proposal: ClassVar[bool]
