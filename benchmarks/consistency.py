@@ -1,14 +1,16 @@
 #!/usr/bin/env python
-"""Monte Carlo consistency of plain EKF-SLAM and submap SLAM: robot ANEES over time, landmark ANEES.
+"""Monte Carlo consistency of plain EKF-SLAM, submap SLAM and D&C SLAM: robot ANEES over time, landmark ANEES.
 
 For every world of ``WORLDS`` and every seed ``0 … runs − 1`` the script simulates the world
-(``load_dataset(spec, seed, options)``) and runs both methods of ``METHODS`` with known data
+(``load_dataset(spec, seed, options)``) and runs every method of ``METHODS`` with known data
 association (consistency is a property of the estimator, not of the matcher):
 
 - ``ekf``: ``runner.run("ekf", dataset, {"association": {"mode": "known"}})``;
 - ``submap``: ``runner.run("submap", dataset, SUBMAP)``, joint fusion (submap joining), a submap
   closed every 40 m travelled (the default bound of 30 landmarks would close one at every scan
-  on the toolbox world, where the whole map of 30 landmarks is in view).
+  on the toolbox world, where the whole map of 30 landmarks is in view);
+- ``dc``: ``runner.run("dc", dataset, …)``, Divide and Conquer SLAM over the same local maps
+  (the same closing), joined by the EKF map-joining equations in a binary tree.
 
 Worlds:
 
@@ -70,6 +72,7 @@ SUBMAP: dict[str, Any] = {
 METHODS: dict[str, tuple[str, dict[str, Any]]] = {  # label → (registry name, configuration)
     "ekf": ("ekf", {"association": {"mode": "known"}}),
     "submap": ("submap", SUBMAP),
+    "dc": ("dc", {"local": SUBMAP["local"], "closing": SUBMAP["closing"]}),
 }
 
 COLUMNS = [
