@@ -177,8 +177,9 @@ def test_compare_tables_agree_with_the_results_file_and_a_rerun_resumes(scripts,
 # --------------------------------------------------------------------------- every script: --help, imports
 
 
-def test_there_are_the_seven_benchmark_scripts():
-    assert SCRIPTS == ["association", "compare", "consistency", "datasets", "ekf_scaling", "generalisation", "scaling"]
+def test_no_benchmark_script_went_missing():
+    assert SCRIPTS == ["association", "compare", "consistency", "datasets", "dc", "ekf_scaling", "fastslam", "features",
+                       "generalisation", "isam2_reference", "joint_large", "local_step", "multirobot", "scaling"]
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
