@@ -86,7 +86,7 @@ def test_consistency_outputs_agree_with_the_runs(consistency_outputs):
     lo, hi = metrics.anees_bounds(2, 3)
     lm_lo, lm_hi = metrics.anees_bounds(2, 2)
     ok = [s for s in data["summary"] if s["world"] == "short toolbox"]
-    assert [s["method"] for s in ok] == ["ekf", "submap"]
+    assert [s["method"] for s in ok] == list(consistency.METHODS) == ["ekf", "submap", "dc"]
     for s in ok:
         assert s["runs"] == 2 and s["failed"] == 0
         assert s["band"] == [lo, hi] and s["landmark_band"] == [lm_lo, lm_hi]
@@ -112,10 +112,10 @@ def test_consistency_outputs_agree_with_the_runs(consistency_outputs):
 
 
 def test_consistency_reports_failed_runs_without_stopping(consistency_outputs):
-    _, rows, summary, out = consistency_outputs
+    consistency, rows, summary, out = consistency_outputs
     broken = [r for r in rows if r["world"] == "broken"]
-    assert len(broken) == 4 and all("dt" in r["error"] for r in broken)
-    assert [(s["runs"], s["failed"]) for s in summary if s["world"] == "broken"] == [(0, 2), (0, 2)]
+    assert len(broken) == 2 * len(consistency.METHODS) and all("dt" in r["error"] for r in broken)
+    assert [(s["runs"], s["failed"]) for s in summary if s["world"] == "broken"] == [(0, 2)] * len(consistency.METHODS)
     assert "## Failed runs" in (out / "consistency.md").read_text()
 
 
@@ -144,7 +144,8 @@ def test_compare_tables_agree_with_the_results_file_and_a_rerun_resumes(scripts,
             for n in (30, 60)]
     first = compare.compare(tiny, tmp_path, workers=2, ekf_max_landmarks=40, settings={
         "quick": True, "sizes": (30, 60), "seeds": (0,), "world": compare.WORLD}, progress=False)
-    assert len(first["computed"]) == 9  # 5 methods on n=30, no EKF on n=60
+    methods = [f"{v.method}/{v.label}" for v in compare.variants()]
+    assert len(first["computed"]) == 2 * len(methods) - 1  # every method on n=30, no EKF on n=60
     assert not [r for r in first["rows"] if r["error"]]
     md = (tmp_path / "compare.md").read_text()
     assert "ekf skipped on procedural n=60: more than 40 landmarks" in md
@@ -155,8 +156,9 @@ def test_compare_tables_agree_with_the_results_file_and_a_rerun_resumes(scripts,
     md_rows = markdown_rows(md)
     assert_table_matches(md_rows, [order[r["dataset"], r["method"]] for r in md_rows], compare.COLUMNS)
     names = [(r["dataset"], r["method"]) for r in md_rows]
-    assert names[:5] == [("procedural n=30", m) for m in
-                         ("ekf/known", "submap/joint", "submap/pose_graph", "isam2/default", "batch/default")]
+    assert methods == ["ekf/known", "submap/joint", "submap/pose_graph", "dc/tree", "fastslam1/known", "fastslam2/known",
+                       "isam2/default", "batch/default"]
+    assert names[:len(methods)] == [("procedural n=30", m) for m in methods]
     for s in stored:
         if s["method"] == "batch":
             assert s["ate_ratio"] == 1.0
@@ -166,7 +168,7 @@ def test_compare_tables_agree_with_the_results_file_and_a_rerun_resumes(scripts,
 
     parser = _Tables()
     parser.feed((tmp_path / "compare.html").read_text())
-    assert parser.rows == {"summary": 1 + 9, "cells": 1 + 9}
+    assert parser.rows == {"summary": 2 * len(methods), "cells": 2 * len(methods)}  # header + rows
     assert (tmp_path / "compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     again = compare.compare(tiny, tmp_path, workers=2, ekf_max_landmarks=40, settings={
