@@ -12,6 +12,9 @@ computes the cells that are missing). Methods (``VARIANTS``):
   fill a submap: one submap of the whole run would need a dense Hessian of every pose);
 - ``dc/tree``: Divide and Conquer SLAM, the same local maps joined by the EKF map-joining
   equations in a binary tree (``docs/dc.md``; sequential joining is in ``benchmarks/dc.py``);
+- ``fastslam1/known`` and ``fastslam2/known``: FastSLAM 1.0 and 2.0 with 100 particles
+  (``docs/fastslam.md``), on the first seed of each world only (``FASTSLAM_SEEDS``: a step costs
+  10–20 ms whatever the map's size);
 - ``isam2/default``: GTSAM iSAM2 on the full problem, updated at every step;
 - ``batch/default``: batch Levenberg–Marquardt on the full problem, the accuracy ceiling.
 
@@ -72,6 +75,8 @@ EKF_MAX_LANDMARKS = 1000
 MRCLAM_SECONDS, QUICK_MRCLAM_SECONDS = 600.0, 120.0
 KNOWN: dict[str, Any] = {"mode": "known"}
 CLOSING: dict[str, Any] = {"max_landmarks": 30, "max_steps": 500}
+FASTSLAM_PARTICLES = 100  # the toolbox's FastSLAM
+FASTSLAM_SEEDS = 1  # FastSLAM runs the first seed of a world only: 10-20 ms a step at 100 particles
 
 COLUMNS = [
     ("dataset", "dataset", ""),
@@ -100,6 +105,8 @@ def variants():
         Variant("submap", {**submap, "fusion": "joint"}, "joint"),
         Variant("submap", {**submap, "fusion": "pose_graph"}, "pose_graph"),
         Variant("dc", {"local": {"association": KNOWN}, "closing": CLOSING}, "tree"),
+        Variant("fastslam1", {"association": KNOWN, "particles": FASTSLAM_PARTICLES}, "known"),
+        Variant("fastslam2", {"association": KNOWN, "particles": FASTSLAM_PARTICLES}, "known"),
         Variant("isam2"),
         Variant("batch"),
     ]
@@ -154,8 +161,9 @@ def cells(world_list: list[World], ekf_max_landmarks: int) -> tuple[list, list[s
         ekf = world.size is None or world.size <= ekf_max_landmarks
         if not ekf:
             notes.append(f"ekf skipped on {world.label}: more than {ekf_max_landmarks} landmarks (O(n²) per step)")
-        for seed in world.seeds:
-            out += [Cell(spec, v, seed) for v in variants() if ekf or v.method != "ekf"]
+        for i, seed in enumerate(world.seeds):
+            out += [Cell(spec, v, seed) for v in variants() if (ekf or v.method != "ekf")
+                    and (i < FASTSLAM_SEEDS or not v.method.startswith("fastslam"))]
     return out, notes
 
 
