@@ -7,15 +7,15 @@ The datasets are read from :func:`submap_slam.datasets.data_dir` (``$SUBMAP_SLAM
 subprocess of this script (its own memory high-water mark; killed after ``--timeout``), one
 after the other:
 
-==========================  =======================================  ==========================================
+==========================  =======================================  ========================================================
 dataset                     spec                                     methods (association)
-==========================  =======================================  ==========================================
-Victoria Park, iSAM text    ``isam:victoria_park/victoriaPark.txt``  odometry, ekf, submap, isam2, batch (ids)
-Victoria Park, raw + GPS    ``vp``                                   odometry, ekf (nn), submap (nn)
-MRCLAM dataset 1, robot N   ``mrclam:mrclam/MRCLAM_Dataset1#N``      odometry, ekf, submap, batch (ids)
-I-SLSJF 535 and 8240 steps  ``islsjf:islsjf/535_data_5_local_maps``  odometry, ekf, submap, isam2, batch (ids)
-DLR (g2o)                   ``g2o:dlr/dlr.g2o``                      odometry, ekf, submap, isam2, batch (ids)
-==========================  =======================================  ==========================================
+==========================  =======================================  ========================================================
+Victoria Park, iSAM text    ``isam:victoria_park/victoriaPark.txt``  odometry, ekf, submap, dc, fastslam2, isam2, batch (ids)
+Victoria Park, raw + GPS    ``vp``                                   odometry, ekf, submap, dc, fastslam2 (nn)
+MRCLAM dataset 1, robot N   ``mrclam:mrclam/MRCLAM_Dataset1#N``      odometry, ekf, submap, dc, fastslam2, batch (ids)
+I-SLSJF 535 and 8240 steps  ``islsjf:islsjf/535_data_5_local_maps``  odometry, ekf, submap, dc, fastslam2, isam2, batch (ids)
+DLR (g2o)                   ``g2o:dlr/dlr.g2o``                      odometry, ekf, submap, dc, fastslam2, isam2, batch (ids)
+==========================  =======================================  ========================================================
 
 Every method runs with its default configuration except: the association mode (``known``: the
 dataset's landmark ids, the default; ``nn`` on the raw Victoria Park logs, which have no ids, where
@@ -28,7 +28,9 @@ from the optimum (robot 1: ½χ² 59,895 against 2,675, 127 s), after which the 
 runs this same iSAM2 pass anyway. The tables' notes repeat this. ``batch`` and ``isam2`` need
 landmark ids: they do not run on the raw Victoria Park logs. ``isam2`` (one update per step) does
 not run on MRCLAM: 75,000 steps a robot take minutes each (iSAM2's pass at 10 steps an update, as
-the batch start, already takes ~110 s). ``odometry`` (dead reckoning) is the floor every method must beat.
+the batch start, already takes ~110 s). ``odometry`` (dead reckoning) is the floor every method must beat. ``dc`` is Divide and Conquer SLAM over
+the submap method's local maps (on MRCLAM with the same 250-step closing); ``fastslam2`` is FastSLAM 2.0
+with 100 particles (its reported covariance is the particle spread: optimistic).
 
 Reported per run (``evaluation.evaluate``): ATE (m, SE(2)-aligned RMSE against the truth, where there is
 one), ATE against the GPS for the raw Victoria Park logs (RMSE over all fixes and median, after
@@ -129,13 +131,17 @@ class Entry:
 ODOMETRY = Method("odometry", "odometry")
 BATCH = Method("batch", "batch")
 ISAM2 = Method("isam2", "isam2")
-KNOWN_METHODS = (ODOMETRY, Method("ekf", "ekf", KNOWN_EKF), Method("submap", "submap", KNOWN_SUBMAP), ISAM2, BATCH)
+DC = Method("dc", "dc", KNOWN_SUBMAP)
+FASTSLAM = Method("fastslam2", "fastslam2", {"association": {"mode": "known"}, "particles": 100}, note="100 particles")
+KNOWN_METHODS = (ODOMETRY, Method("ekf", "ekf", KNOWN_EKF), Method("submap", "submap", KNOWN_SUBMAP), DC, FASTSLAM,
+                 ISAM2, BATCH)
 
 
 def _mrclam(robot: int) -> Entry:
     submap = Method("submap", "submap", {**KNOWN_SUBMAP, **MRCLAM_CLOSING}, note="closing.max_steps = 250")
     batch = Method("batch", "batch", {"initialisation": "isam2"}, note="initialisation = isam2")
-    methods = (ODOMETRY, Method("ekf", "ekf", KNOWN_EKF), submap, batch)
+    dc = Method("dc", "dc", {**KNOWN_SUBMAP, **MRCLAM_CLOSING}, note="closing.max_steps = 250")
+    methods = (ODOMETRY, Method("ekf", "ekf", KNOWN_EKF), submap, dc, FASTSLAM, batch)
     notes = ("`submap`: submaps also closed after 250 steps (`closing.max_steps`, 5 s of the 50 Hz log; default "
              "only `max_landmarks = 30`): the 15 landmarks of the arena never fill a default submap, and one "
              "75,000-step submap is out of reach of the path smoothing (a dense information matrix of 3 × its steps).",
@@ -154,7 +160,8 @@ ENTRIES: tuple[Entry, ...] = (
           notes=("No ground truth and no timestamps (no GPS comparison): *to batch* is the distance to the batch "
                  "optimum.",)),
     Entry("vp", "Victoria Park, raw logs (no landmark ids), against the GPS", "vp",
-          (ODOMETRY, Method("ekf", "ekf", NN_EKF), Method("submap", "submap", NN_SUBMAP)),
+          (ODOMETRY, Method("ekf", "ekf", NN_EKF), Method("submap", "submap", NN_SUBMAP), Method("dc", "dc", NN_SUBMAP),
+           Method("fastslam2", "fastslam2", {"association": {"mode": "nn"}, "particles": 100}, note="100 particles")),
           quick_options={"max_duration": 200.0},
           notes=("Unknown association: `ekf` and `submap` with `nn` (nearest neighbour in the local filters; between "
                  "submaps, CCDA with PCM). `batch` and `isam2` need landmark ids and do not run here.",
