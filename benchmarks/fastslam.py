@@ -33,7 +33,6 @@ against M and n, ANEES along the run).
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
@@ -55,6 +54,7 @@ from submap_slam.bench import (
     versions_text,
     write_json,
 )
+from submap_slam.reporting.tables import format_cell, markdown_table
 
 PARTICLES = 100
 KNOWN = {"association": {"mode": "known"}}
@@ -123,7 +123,6 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
 
     import numpy as np
 
-    import submap_slam.estimators.fastslam  # noqa: F401  registers fastslam1 and fastslam2
     from submap_slam import evaluation, runner
     from submap_slam.datasets import load_dataset
 
@@ -255,18 +254,6 @@ def consistency(quick: bool, seeds: int) -> tuple[list[dict[str, Any]], dict[str
 # --------------------------------------------------------------------------- report
 
 
-def _cell(value: Any, fmt: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    return format(value, fmt) if fmt else str(value)
-
-
-def table(rows: list[dict[str, Any]], columns) -> str:
-    lines = ["| " + " | ".join(h for _, h, _ in columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(_cell(r.get(k), f) for k, _, f in columns) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 def figure(path: Path, particles, landmarks, curves, bounds) -> None:
     import matplotlib
 
@@ -304,7 +291,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if serve_child(args, measure):
         return 0
-    import submap_slam.estimators.fastslam  # noqa: F401  registers fastslam1 and fastslam2 (parts 2-4 run here)
     seeds = args.seeds or (QUICK_SEEDS if args.quick else SEEDS)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -324,18 +310,18 @@ def main(argv: list[str] | None = None) -> int:
           f"`python benchmarks/fastslam.py{' --quick' if args.quick else ''}`: {wall / 60:.1f} min wall.", "",
           cpus_line(info), f"- load average {load_text(info)}", f"- {versions_text(info)}", "",
           f"## Accuracy ({QUICK_PARTICLES if args.quick else PARTICLES} particles; ekf alongside in the same mode)", "",
-          table(acc, ACCURACY_COLUMNS), "",
+          markdown_table(acc, ACCURACY_COLUMNS), "",
           ("ATE: SE(2)-aligned RMSE against the truth; raw Victoria Park against the GPS. FastSLAM's trajectory is "
            "the final best particle's path, its covariance the particle spread (robot NEES from it)."), "",
           "## Time per step against the particles (fastslam2, known ids, toolbox world)", "",
-          table(particles, PARTICLE_COLUMNS), "",
-          f"Log-log exponent of the scan step over M ≥ 100: {_cell(m_exp, '.2f')} (1: linear in M).", "",
+          markdown_table(particles, PARTICLE_COLUMNS), "",
+          f"Log-log exponent of the scan step over M ≥ 100: {format_cell(m_exp, '.2f')} (1: linear in M).", "",
           f"## Time per step against the landmarks (fastslam2, M = {PARTICLES}, known ids, procedural world)", "",
-          table(landmarks, LANDMARK_COLUMNS), "",
-          (f"Log-log exponent of the late step time against the map size: {_cell(n_exp, '.2f')} "
+          markdown_table(landmarks, LANDMARK_COLUMNS), "",
+          (f"Log-log exponent of the late step time against the map size: {format_cell(n_exp, '.2f')} "
            "(an O(M·n) step would give 1). `blocks·B / (M·n)`: the storage held against copying every map."), "",
           f"## Consistency ({seeds} Monte Carlo runs, toolbox world twice round, known ids, estimate=mean)", "",
-          table(cons, CONSISTENCY_COLUMNS), "",
+          markdown_table(cons, CONSISTENCY_COLUMNS), "",
           (f"95 % bounds of the ANEES of {seeds} runs: {bounds[0]:.2f} – {bounds[1]:.2f}. "
            "σ_xy: the reported position standard deviation (for FastSLAM the particle spread)."), ""]
     (args.out / "fastslam.md").write_text("\n".join(md))

@@ -53,6 +53,7 @@ from submap_slam.bench import (
     versions_text,
     write_json,
 )
+from submap_slam.reporting.tables import markdown_table
 
 SCANS, QUICK_SCANS = 100, 10
 CARPARK_RUNS = (("ekf", "reflectors"), ("submap", "reflectors"), ("ekf", "poles"), ("submap", "poles"))
@@ -103,18 +104,6 @@ CARPARK_LINE_COLUMNS = [
     ("lines_per_scan", "lines/scan", ".2f"),
     ("ms_per_scan", "time/scan [ms]", ".2f"),
 ]
-
-
-def _cell(value: Any, fmt: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    return format(value, fmt) if fmt else str(value)
-
-
-def table(rows: list[dict[str, Any]], columns) -> str:
-    lines = ["| " + " | ".join(h for _, h, _ in columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(_cell(r.get(k), f) for k, _, f in columns) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- simulated scans
@@ -371,7 +360,7 @@ def write_markdown(path: Path, quick: bool, line_rows, point_rows, car_rows, car
         "",
         f"## Line extractors on {n_scans} simulated scans (Nguyen et al. 2005 metrics)",
         "",
-        table(line_rows, LINE_COLUMNS),
+        markdown_table(line_rows, LINE_COLUMNS),
         "",
         "TruePos: walls seen (≥ 8 beams) with a correct line / walls seen; FalsePos: lines not correct / lines "
         "extracted; σ Δρ, σ Δα: spread of the correct lines' errors; NEES: (Δρ, Δα) under the line's covariance "
@@ -380,14 +369,14 @@ def write_markdown(path: Path, quick: bool, line_rows, point_rows, car_rows, car
         "",
         f"## Point extractors on the same {n_scans} scans",
         "",
-        table(point_rows, POINT_COLUMNS),
+        markdown_table(point_rows, POINT_COLUMNS),
         "",
         "Reflectors: against the reflectors hit by ≥ 1 beam (the range is the face's, 5 cm before the centre, "
         "`ReflectorConfig.radius = 0`); poles: against the poles and reflector posts hit by ≥ 2 beams.",
         "",
         "## Car park (ACFR), SLAM from raw scans, nearest-neighbour association",
         "",
-        table(car_rows, CARPARK_COLUMNS),
+        markdown_table(car_rows, CARPARK_COLUMNS),
         "",
         "Beacon RMS: landmarks moved by the GPS alignment, paired with the 15 beacons as mutual nearest "
         "neighbours within 2 m; *own alignment* re-aligns the pairs (SE(2)). ATE vs GPS: RMSE over every fix "
@@ -395,7 +384,7 @@ def write_markdown(path: Path, quick: bool, line_rows, point_rows, car_rows, car
         "",
         "## Line extractors on the car park's scans",
         "",
-        table(car_line_rows, CARPARK_LINE_COLUMNS),
+        markdown_table(car_line_rows, CARPARK_LINE_COLUMNS),
         "",
         f"![figure]({stem}.png)",
         "",
