@@ -10,12 +10,17 @@ in a fresh subprocess of this script, with known data association:
 - ``submap/pose_graph`` and ``submap/joint``: ``runner.run("submap", dataset, {"local":
   {"association": {"mode": "known"}}, "fusion": ...})`` (every other setting at its default);
 - ``submap/joint, solve every 10``: the same ``joint`` with ``update_every=10`` (the global
-  iSAM2 solve every 10 closures instead of at each: in ``joint`` mode its cost grows with the map).
+  iSAM2 solve every 10 closures instead of at each: in ``joint`` mode its cost grows with the map);
+- ``dc``: ``runner.run("dc", dataset, {"local": {"association": {"mode": "known"}}})``, Divide and
+  Conquer SLAM over the same local EKF maps (the binary tree of EKF map joins), up to
+  ``MAX_LANDMARKS["dc"]`` landmarks: its dense covariance of the whole map does not fit at 10,000.
 
 It reports per-step wall time (median and worst, from ``Result.step_times``), total time
 (``Result.total_time``: steps plus ``finalize``), the peak resident memory of the run's
 subprocess (``VmHWM``: :func:`submap_slam.bench.peak_rss_mb`), the ATE (``evaluation.evaluate``)
-and the landmark count, and the three headline ratios of the issue:
+and the landmark count, the exponent of the total time against the world's landmarks (log-log
+least squares over the completed worlds of at least ``FIT_FROM`` landmarks: 3 is expected for the
+EKF, 2 for dc), and, for the submap methods, the three headline ratios of the issue:
 
 1. submap median step time at the largest size ÷ at the smallest (target ≤ 1.5);
 2. EKF median step time ÷ submap median step time at ~2,000 landmarks (target ≥ 20);
@@ -32,7 +37,7 @@ The EKF is O(n²) per step: a full pass of the 2,000-landmark world would take ~
 runs stop at the first size whose run exceeds the budget, and a size whose predicted time (the
 previous EKF run scaled by (landmarks² · steps)) exceeds it is skipped. Ratio (2) is measured on
 a *comparison world* instead: the largest world truncated at the first step where the landmarks
-seen so far reach ~2,000 (the EKF's map then holds ~2,000 landmarks); all three methods run it,
+seen so far reach ~2,000 (the EKF's map then holds ~2,000 landmarks); every method runs it,
 and the ratio is the EKF's median step time over the last 10 % of those steps (map ≈ 1,800-2,000
 landmarks) over the submap method's median over the same run.
 
@@ -88,7 +93,14 @@ METHODS: list[tuple[str, str, dict[str, Any]]] = [  # (label, registry name, con
     ("submap/pose_graph", "submap", {"local": {"association": {"mode": "known"}}, "fusion": "pose_graph"}),
     ("submap/joint", "submap", {"local": {"association": {"mode": "known"}}, "fusion": "joint"}),
     ("submap/joint, solve every 10", "submap", {"local": {"association": {"mode": "known"}}, "fusion": "joint", "update_every": 10}),
+    ("dc", "dc", {"local": {"association": {"mode": "known"}}}),
 ]
+# Largest world a method runs (the comparison world excepted). dc keeps one dense covariance of the
+# whole map and a join copies it a few times: 1.5 GB peak RSS at 1,623 landmarks and a total time
+# growing as ~n^1.9 (benchmarks/results/dc.md); at 10,000 landmarks (a state of ~29,000 numbers,
+# 6.7 GB per copy) it fits neither the memory nor the time limit.
+MAX_LANDMARKS: dict[str, int] = {"dc": 3000}
+FIT_FROM = 300  # the total-time exponent is fitted over the completed worlds of at least this many landmarks
 
 COLUMNS = [
     ("method", "method", ""),
@@ -111,7 +123,7 @@ DETAIL_COLUMNS = [
     ("step_cpu_median_ms", "median step CPU [ms]", ".3f"),
     ("step_p99_ms", "p99 step [ms]", ".1f"),
     ("cpu_share", "CPU/wall", ".2f"),
-    ("submaps", "submaps", "d"),
+    ("submaps", "submaps (dc: local maps)", "d"),
     ("loop_factors", "loop factors (pose graph)", "d"),
     ("closure_early_ms", "closure, first 10 % [ms]", ".1f"),
     ("closure_late_ms", "closure, last 10 % [ms]", ".1f"),
@@ -120,8 +132,7 @@ DETAIL_COLUMNS = [
     ("steps_phase_s", "steps [s]", ".1f"),
     ("finalize_s", "finalize [s]", ".1f"),
     ("finalize_batch_s", "batch LM [s]", ".1f"),
-    ("finalize_marginals_s", "joint covariances [s]", ".1f"),
-    ("finalize_covariances_s", "marginal covs [s]", ".1f"),
+    ("finalize_marginals_s", "covariances [s]", ".1f"),
     ("finalize_smoothing_s", "path smoothing [s]", ".1f"),
 ]
 
@@ -194,7 +205,7 @@ class _Recorder:
         self.t0 = time.perf_counter()
         self._last_write = 0.0
         self._wrap_process()
-        if hasattr(estimator, "_close_submap"):
+        if hasattr(estimator, "_close"):
             self._wrap_closure()
         self._wrap_finalize()
 
@@ -218,16 +229,19 @@ class _Recorder:
         self.est.process = timed
 
     def _wrap_closure(self):
+        """Time each closing (``_close``: for ``submap`` the local map extraction, matching and graph
+        update; for ``dc`` the local map's closing and the joins it triggers), the global graph's
+        iSAM2 updates and the parts of ``submap``'s ``finalize``."""
         est = self.est
-        close = est._close_submap
+        close = est._close
 
-        def timed_close():
+        def timed_close(*args, **kwargs):
             t0 = time.perf_counter()
-            close()
+            close(*args, **kwargs)
             self.closures.append((len(self.wall), time.perf_counter() - t0, self.phase))
 
-        est._close_submap = timed_close
-        graph = getattr(est, "graph", None)
+        est._close = timed_close
+        graph = getattr(est, "fusion", None)
         if graph is not None and hasattr(graph, "update"):
             update = graph.update
 
@@ -237,10 +251,10 @@ class _Recorder:
                 self.updates.append((len(self.wall), time.perf_counter() - t0, self.phase))
 
             graph.update = timed_update
-            for name, key in (("optimize_batch", "batch"), ("joint_covariances", "marginals")):
+            for name, key in (("solve", "batch"), ("covariances", "marginals")):
                 if hasattr(graph, name):
                     setattr(graph, name, self._timed_part(getattr(graph, name), key))
-        for name, key in (("_global_covariances", "covariances"), ("_smooth", "smoothing")):
+        for name, key in (("_smooth", "smoothing"),):
             if hasattr(est, name):
                 setattr(est, name, self._timed_part(getattr(est, name), key))
 
@@ -374,6 +388,9 @@ def measure(spec: dict[str, Any], progress_path: Path | None) -> dict[str, Any]:
                 "closure_sum_s", "update_early_ms", "update_late_ms", "update_max_ms", "update_sum_s"):
         row[key] = summary.get(key)
     row.update({k: v for k, v in summary.items() if k.startswith("finalize_") and k.endswith("_s")})
+    if name == "dc":
+        row["submaps"] = int(diag.get("local_maps", 0))
+        row["joins"] = int(diag.get("joins", 0))
     if name == "submap":
         row["submaps"] = int(diag.get("submaps", 0))
         row["loop_factors"] = int(diag.get("loop_accepted", 0))
@@ -486,6 +503,31 @@ def _predict(prev: list[dict[str, Any]], n: int, steps: int | None, ekf: bool) -
     return b["total_time_s"] * (n / b["n"]) ** alpha
 
 
+def total_exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per method, the log-log least-squares slope of the total time against the world's landmarks
+    over its completed (untruncated) worlds of at least ``FIT_FROM`` landmarks (three or more)."""
+    import numpy as np
+
+    out = {}
+    for label, _, _ in METHODS:
+        done = [r for r in rows if r["method"] == label and r.get("status") == "ok" and not r.get("truncate_landmarks")
+                and r["world_landmarks"] >= FIT_FROM]
+        if len(done) >= 3:
+            x = np.log([r["world_landmarks"] for r in done])
+            y = np.log([r["total_time_s"] for r in done])
+            out[label] = {"exponent": float(np.polyfit(x, y, 1)[0]), "landmarks": [r["world_landmarks"] for r in done]}
+    return out
+
+
+def exponent_notes(rows: list[dict[str, Any]]) -> list[str]:
+    fits = total_exponents(rows)
+    if not fits:
+        return []
+    return ["Total time ∝ n^k (log-log least squares over the completed worlds of ≥ " f"{FIT_FROM} landmarks): "
+            + "; ".join(f"`{label}` k = {f['exponent']:.2f} ({', '.join(map(str, f['landmarks']))})"
+                        for label, f in fits.items()) + "."]
+
+
 def _ratio(num, den):
     return num / den if num is not None and den not in (None, 0) else None
 
@@ -494,7 +536,9 @@ def headline(rows: list[dict[str, Any]], sizes: list[int], compare_n: int | None
     """The issue's three ratios (see the module docstring), per submap fusion mode."""
     out: dict[str, Any] = {}
     main = [r for r in rows if not r.get("truncate_landmarks")]
-    for label, _, _ in METHODS[1:]:
+    for label, name, _ in METHODS:
+        if name != "submap":
+            continue
         mine = [r for r in main if r["method"] == label and r.get("step_median_ms") is not None]
         small = next((r for r in mine if r["n"] == min(sizes)), None)
         large = next((r for r in mine if r["n"] == max(sizes)), None)
@@ -560,7 +604,7 @@ def headline_lines(h: dict[str, Any]) -> list[str]:
 def write_markdown(path: Path, table: str, detail: str, h, info, settings, notes: list[str], total_wall: float) -> None:
     w = ", ".join(f"{k}={v}" for k, v in WORLD.items())
     lines = [
-        "# Submap SLAM vs plain EKF-SLAM: cost against map size",
+        "# Submap SLAM and D&C SLAM vs plain EKF-SLAM: cost against map size",
         "",
         f"`python benchmarks/scaling.py{' --quick' if settings['quick'] else ''}` — every run in a fresh subprocess, "
         f"known data association, `simulate(ProceduralWorldConfig(n_landmarks=n, n_steps=..., {w}), seed={settings['seed']})`.",
@@ -579,7 +623,8 @@ def write_markdown(path: Path, table: str, detail: str, h, info, settings, notes
         "",
         *[f"- {n}" for n in notes],
         "- *median / worst step*: wall time of `process` calls (`Result.step_times`); a submap's worst step is one that "
-        "closes a submap and fuses it (matching + graph update). *total*: `Result.total_time` (steps + `finalize`, which "
+        "closes a submap and fuses it (matching + graph update), dc's one that closes a local map and joins the maps of a "
+        "level of the tree. *total*: `Result.total_time` (steps + `finalize`, which "
         "for submap SLAM closes the last submap, runs batch LM, the GTSAM marginals and the per-submap path smoothing).",
         "- *peak RSS*: resident high-water mark (`VmHWM`, `submap_slam.bench.peak_rss_mb`) of the run's own "
         "subprocess, which simulated the world and ran "
@@ -593,7 +638,8 @@ def write_markdown(path: Path, table: str, detail: str, h, info, settings, notes
         "*median step CPU*: thread CPU time of each `process` call (excludes time the process was descheduled). "
         "*CPU/wall*: CPU time of the run over its wall time (< 1: other processes competed for the 2 cores).",
         "- *closure, first / last 10 %*: median wall time of closing a submap (local map extraction, matching, graph "
-        "update) over the first and last 10 % of the closures made while stepping; *graph update*: the iSAM2 update "
+        "update; for dc, closing the local map and the joins it triggers) over the first and last 10 % of the closures "
+        "made while stepping; *graph update*: the iSAM2 update "
         "(plus `calculateEstimate`) inside it. Their growth is the part of submap SLAM's work that grows with the map.",
         "",
         "### Details",
@@ -623,7 +669,7 @@ def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
     import matplotlib.pyplot as plt
 
     styles = {"ekf": ("C3", "o"), "submap/pose_graph": ("C0", "s"), "submap/joint": ("C2", "D"),
-              "submap/joint, solve every 10": ("C1", "^")}
+              "submap/joint, solve every 10": ("C1", "^"), "dc": ("C4", "v")}
     fig, (ax_step, ax_total, ax_ate) = plt.subplots(1, 3, figsize=(19, 7.5))
     main = [r for r in rows if not r.get("truncate_landmarks")]
     comp = [r for r in rows if r.get("truncate_landmarks")]
@@ -689,7 +735,7 @@ def plot(path: Path, rows: list[dict[str, Any]], settings) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2 if ax is ax_step else 1,
                   frameon=False)
-    fig.suptitle("Submap SLAM vs plain EKF-SLAM on procedural worlds (known association; one subprocess per run)", fontsize=12)
+    fig.suptitle("Submap SLAM and D&C SLAM vs plain EKF-SLAM on procedural worlds (known association; one subprocess per run)", fontsize=12)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -741,6 +787,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {row['method']:18s} n={row['world_label']:>14s}: {row['status']} [{time.perf_counter() - t_start:.0f} s]", flush=True)
 
     stopped: dict[str, str] = {}
+    capped: set[str] = set()
     for n in sizes:
         for label, _, _ in METHODS:
             spec = {"method": label, "n": n, "n_steps": steps_for(n), "seed": args.seed, "truncate_landmarks": None,
@@ -749,6 +796,13 @@ def main(argv: list[str] | None = None) -> int:
             is_ekf = label == "ekf"
             if label in stopped and (is_ekf or n != max(sizes)):
                 report({**spec, "status": f"skipped: {stopped[label]}"})
+                continue
+            if n > MAX_LANDMARKS.get(label, n):
+                if label not in capped:
+                    capped.add(label)
+                    notes.append(f"`{label}` not run above {MAX_LANDMARKS[label]} landmarks (`MAX_LANDMARKS`: "
+                                 f"its dense covariance of the whole map fits neither the memory nor the time limit).")
+                report({**spec, "status": f"skipped: above its cap of {MAX_LANDMARKS[label]} landmarks"})
                 continue
             predicted = _predict(previous, n, steps_for(n), is_ekf)
             limit = args.ekf_budget if is_ekf else args.timeout
@@ -770,7 +824,7 @@ def main(argv: list[str] | None = None) -> int:
                 notes.append(f"`{label}` at n={n}: {row['status'].rstrip('.')}"
                              + ("; larger sizes skipped except the target world." if n != max(sizes) else "."))
 
-    # Ratio 2: the largest world cut where ~compare_n landmarks have been seen, all three methods.
+    # Ratio 2: the largest world cut where ~compare_n landmarks have been seen, every method.
     big = max((n for n in sizes if n > compare_n), default=None)
     if big is not None:
         for label, _, _ in METHODS:
@@ -780,8 +834,8 @@ def main(argv: list[str] | None = None) -> int:
         at = next((r for r in rows if r["method"] == "ekf" and r["n"] == compare_n and not r.get("truncate_landmarks")), None)
         cut = next((r for r in rows if r.get("truncate_landmarks") and r.get("steps")), {})
         why = (f"the EKF did not run the {compare_n}-landmark world ({at['status']})" if at is not None and at.get("status") != "ok"
-               else f"a world on which all three methods see the same steps while the EKF's map grows to ~{compare_n} landmarks")
-        notes.append(f"Ratio 2: {why}. All three methods also ran the {big}-landmark world cut after the first step at which "
+               else f"a world on which every method sees the same steps while the EKF's map grows to ~{compare_n} landmarks")
+        notes.append(f"Ratio 2: {why}. Every method also ran the {big}-landmark world cut after the first step at which "
                      f"{compare_n} distinct landmarks had been seen ({cut.get('steps', '?')} steps); the EKF's per-step time is "
                      f"its median over the last 10 % of those steps (its map then holds ~{int(0.9 * compare_n)}-{compare_n} "
                      f"landmarks), the submap methods' their median over the whole cut run (their per-step work is bounded by "
@@ -789,6 +843,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         notes.append(f"Ratio 2 not measured: no world larger than {compare_n} landmarks among the sizes.")
 
+    notes.extend(exponent_notes(rows))
     hashes = {r["library"]["sha256"] for r in rows if isinstance(r.get("library"), dict)}
     if len(hashes - {info["library"]["sha256"]}) or len(hashes) > 1:
         notes.append(f"WARNING: the library changed while the benchmark ran — the rows used {len(hashes)} different "
