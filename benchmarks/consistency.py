@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Monte Carlo consistency of plain EKF-SLAM, submap SLAM and D&C SLAM: robot ANEES over time, landmark ANEES.
+"""Monte Carlo consistency of plain EKF-SLAM, submap SLAM, D&C SLAM and FastSLAM: robot ANEES over time, landmark ANEES.
 
 For every world of ``WORLDS`` and every seed ``0 … runs − 1`` the script simulates the world
 (``load_dataset(spec, seed, options)``) and runs every method of ``METHODS`` with known data
@@ -10,7 +10,11 @@ association (consistency is a property of the estimator, not of the matcher):
   closed every 40 m travelled (the default bound of 30 landmarks would close one at every scan
   on the toolbox world, where the whole map of 30 landmarks is in view);
 - ``dc``: ``runner.run("dc", dataset, …)``, Divide and Conquer SLAM over the same local maps
-  (the same closing), joined by the EKF map-joining equations in a binary tree.
+  (the same closing), joined by the EKF map-joining equations in a binary tree;
+- ``fastslam2`` and ``fastslam1``: ``runner.run("fastslam2", dataset, FASTSLAM)``, 100 particles
+  (the toolbox's), the weighted mean path (``estimate="mean"``), whose covariance is the particle
+  spread: not a calibrated covariance (``Estimator.calibrated_covariance`` is False), shown for
+  what it is — Bailey et al. (2006) found FastSLAM's turns optimistic on long runs.
 
 Worlds:
 
@@ -32,13 +36,20 @@ is singular: pose 0, and the EKF's pose 1); its mean over the steps, the fractio
 the band, and — the ANEES being a mean, dominated by the worst runs — the per-step median NEES
 over the runs, averaged over the steps (χ²₃ median 2.37: the typical run); the landmark ANEES
 over runs and landmarks, and per landmark against ``anees_bounds(runs, 2)`` (the fraction of
-landmarks inside). A run that fails is reported with its error and left out.
+landmarks inside). The robot ANEES over time: its mean over each quarter of the poses. A run that
+fails is reported with its error and left out.
+
+``--methods`` runs only some methods and keeps the other methods' rows (summary, series and runs)
+from the ``consistency.json`` already in ``--out``, when that file has the same worlds, number of
+runs and configuration of the kept method; the report says which rows were kept and from which
+commit.
 
 Run from the repository root::
 
     python benchmarks/consistency.py                # 50 runs, 3-5 minutes on 2 cores
     python benchmarks/consistency.py --quick        # 5 runs, < 1 minute (writes to --out too)
     python benchmarks/consistency.py --runs 100 --out /tmp/c
+    python benchmarks/consistency.py --methods fastslam1 fastslam2   # those rows again, the others kept
 
 Outputs (``--out``, default ``benchmarks/results``): ``consistency.md``, ``consistency.json``
 (settings, machine, summary, the ANEES series, every run), ``consistency.png``.
@@ -46,6 +57,9 @@ Outputs (``--out``, default ``benchmarks/results``): ``consistency.md``, ``consi
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
 import sys
 import time
 import traceback
@@ -69,10 +83,13 @@ SUBMAP: dict[str, Any] = {
     "fusion": "joint",
     "closing": {"max_landmarks": None, "max_distance": 40.0},
 }
+FASTSLAM: dict[str, Any] = {"association": {"mode": "known"}, "particles": 100, "estimate": "mean"}
 METHODS: dict[str, tuple[str, dict[str, Any]]] = {  # label → (registry name, configuration)
     "ekf": ("ekf", {"association": {"mode": "known"}}),
     "submap": ("submap", SUBMAP),
     "dc": ("dc", {"local": SUBMAP["local"], "closing": SUBMAP["closing"]}),
+    "fastslam2": ("fastslam2", FASTSLAM),
+    "fastslam1": ("fastslam1", FASTSLAM),
 }
 
 COLUMNS = [
@@ -80,18 +97,21 @@ COLUMNS = [
     ("method", "method", ""),
     ("runs", "runs", "d"),
     ("failed", "failed", "d"),
-    ("robot_anees", "robot ANEES (mean over steps)", ".3f"),
+    ("robot_anees", "robot ANEES (mean over steps)", ".4g"),
     ("robot_inside", "steps inside band", ".3f"),
-    ("robot_anees_last", "robot ANEES, last 10 % of steps", ".3f"),
-    ("robot_median", "median NEES over runs (mean over steps)", ".3f"),
+    ("robot_anees_last", "robot ANEES, last 10 % of steps", ".4g"),
+    ("robot_quarters_label", "robot ANEES by quarter of the run", ""),
+    ("robot_median", "median NEES over runs (mean over steps)", ".4g"),
     ("band_label", "95 % band (χ²₃)", ""),
-    ("landmark_anees", "landmark ANEES", ".3f"),
+    ("landmark_anees", "landmark ANEES", ".4g"),
     ("landmark_inside", "landmarks inside band", ".3f"),
     ("landmark_band_label", "95 % band (χ²₂)", ""),
     ("ate", "mean ATE [m]", ".3f"),
     ("time", "mean time per run [s]", ".2f"),
+    ("source", "run", ""),
 ]
 LAST_FRACTION = 0.1
+QUARTERS = 4
 
 
 # --------------------------------------------------------------------------- one run (worker)
@@ -204,6 +224,16 @@ def _median_over_runs(nees):
     return out
 
 
+def _quarters(robot) -> dict[str, Any]:
+    """The robot ANEES series ``(poses,)`` averaged over each of ``QUARTERS`` equal spans of the poses
+    (where it is defined): ``robot_quarters`` and its label."""
+    import numpy as np
+
+    means = [float(np.nanmean(part)) if np.isfinite(part).any() else float("nan")
+             for part in np.array_split(np.asarray(robot, dtype=float), QUARTERS)]
+    return {"robot_quarters": means, "robot_quarters_label": " / ".join(f"{m:.3g}" for m in means)}
+
+
 def analyse(rows: list[dict[str, Any]], worlds: list[str], methods: list[str]) -> tuple[list[dict], dict]:
     """The summary table (one row per world and method) and the series behind the plot.
 
@@ -247,6 +277,7 @@ def analyse(rows: list[dict[str, Any]], worlds: list[str], methods: list[str]) -
                 robot_anees=float(np.mean(robot[defined])),
                 robot_inside=float(np.mean((robot[defined] >= lo[defined]) & (robot[defined] <= hi[defined]))),
                 robot_anees_last=float(np.mean(robot[defined & last])),
+                **_quarters(robot),
                 robot_median=float(np.mean(median[defined])),
                 band=list(band), band_label=f"[{band[0]:.2f}, {band[1]:.2f}]",
                 landmark_anees=float(np.nanmean(lm)) if np.isfinite(lm).any() else float("nan"),
@@ -267,6 +298,71 @@ def analyse(rows: list[dict[str, Any]], worlds: list[str], methods: list[str]) -
     return summary, series
 
 
+# --------------------------------------------------------------------------- kept rows
+
+
+def _git(*args: str) -> str | None:
+    """A read-only git query in this repository (``None`` outside a checkout)."""
+    try:
+        return subprocess.run(["git", "-C", str(Path(__file__).resolve().parent), *args], capture_output=True,
+                              text=True, check=True).stdout.strip() or None
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def library_commit() -> str | None:
+    """The repository's commit, with ``+`` when ``submap_slam/`` has uncommitted changes
+    (``SUBMAP_SLAM_COMMIT`` names the commit of an exported snapshot, as in ``benchmarks/scaling.py``)."""
+    if os.environ.get("SUBMAP_SLAM_COMMIT"):
+        return os.environ["SUBMAP_SLAM_COMMIT"]
+    commit = _git("rev-parse", "--short", "HEAD")
+    dirty = _git("status", "--porcelain", "--", str(Path(__file__).resolve().parents[1] / "submap_slam"))
+    return commit and commit + ("+" if dirty else "")
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as it reads back from JSON (tuples as lists)."""
+    return json.loads(json.dumps(value))
+
+
+def load_kept(path: Path, worlds: dict[str, tuple[str, dict[str, Any]]],
+              methods: dict[str, tuple[str, dict[str, Any]]], runs: int) -> dict[str, Any]:
+    """The rows of ``methods`` from an earlier ``consistency.json``: its summary rows, series and
+    runs, and where they come from (``commit``: the file's own record, else the commit that last
+    changed the file). Raises ``ValueError`` naming the file and the field when the earlier run
+    does not match this one (worlds, number of runs, a method's configuration or rows)."""
+    if not path.is_file():
+        raise ValueError(f"{path}: no earlier results to keep the rows of {', '.join(methods)} from")
+    try:
+        old = json.loads(path.read_text())
+        settings = old["settings"]
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a consistency.json ({type(exc).__name__}: {exc})") from None
+    if settings.get("runs") != runs:
+        raise ValueError(f"{path}: settings.runs is {settings.get('runs')}, this run has {runs}")
+    if settings.get("worlds") != _plain(worlds):
+        raise ValueError(f"{path}: settings.worlds differ from WORLDS")
+    for method, spec in methods.items():
+        if settings.get("methods", {}).get(method) != _plain(spec):
+            raise ValueError(f"{path}: settings.methods.{method} is {settings.get('methods', {}).get(method)}, "
+                             f"METHODS has {_plain(spec)}")
+    commit = old.get("machine", {}).get("commit") or (
+        f"{c} (the commit that last wrote the file)" if (c := _git("log", "-1", "--format=%h", "--", str(path))) else "unknown")
+    summary = [r for r in old["summary"] if r["method"] in methods]
+    missing = [(w, m) for w in worlds for m in methods if not any(r["world"] == w and r["method"] == m for r in summary)]
+    if missing:
+        raise ValueError(f"{path}: summary has no row for {missing}")
+    for r in summary:
+        if "robot_quarters" not in r and r.get("runs"):
+            r.update(_quarters(old["series"][r["world"]][r["method"]]["robot_anees"]))
+        r["commit"] = r.get("commit") or commit
+        r["source"] = f"kept: {r['commit'].split()[0]}"
+    return {"methods": list(methods), "commit": commit, "wall_s": old.get("wall_s"), "machine": old.get("machine"),
+            "summary": summary,
+            "series": {w: {m: v for m, v in per.items() if m in methods} for w, per in old.get("series", {}).items()},
+            "runs": [r for r in old.get("runs", []) if r["method"] in methods]}
+
+
 # --------------------------------------------------------------------------- outputs
 
 
@@ -283,16 +379,21 @@ def write_markdown(path: Path, summary: list[dict[str, Any]], settings: dict[str
         "",
         f"`python benchmarks/consistency.py{' --quick' if settings['quick'] else ''} --runs {settings['runs']}`: "
         f"{settings['runs']} seeded runs per world and method, known data association. Worlds: {worlds}. "
-        f"Methods: `ekf` `{settings['methods']['ekf'][1]}`; `submap` `{settings['methods']['submap'][1]}`.",
+        "Methods: " + "; ".join(f"`{m}`: `{name}` `{config}`" for m, (name, config) in settings["methods"].items()) + ".",
         "",
         table,
         "",
+        *([f"- *run*: rows of this run (commit {info.get('commit') or 'unknown'}, wall time below) or kept from the "
+           f"earlier run in this file (`--methods`): {', '.join(f'`{m}`' for m in settings['kept']['methods'])} "
+           f"from commit {settings['kept']['commit']} (its wall time {settings['kept']['wall_s'] or 0:.0f} s, "
+           f"load {load_text(settings['kept']['machine'] or {})})."] if settings.get("kept") else []),
         "- *robot ANEES*: at each pose, the robot NEES (χ²₃) averaged over the runs (`evaluation.metrics.anees`); its mean over the "
         "poses where it is defined (not where the covariance is singular: pose 0, and the EKF's pose 1), the fraction "
         "of poses where it lies inside the two-sided 95 % band `evaluation.metrics.anees_bounds(runs, 3)`, and its mean over the "
-        "last 10 % of the poses. "
+        "last 10 % of the poses; *by quarter*: its mean over each quarter of the poses (its drift over the run). "
         "Each method's reported trajectory: the EKF's filtered pose after each step, the submap method's final "
-        "(smoothed) path. Consistent: inside the band; above it: overconfident; below: pessimistic. A mean, the "
+        "(smoothed) path, dc's local paths on their joined bases, FastSLAM's weighted mean of the particles with the "
+        "particle spread as its covariance (not calibrated: `calibrated_covariance` is False). Consistent: inside the band; above it: overconfident; below: pessimistic. A mean, the "
         "ANEES is dominated by the worst runs: *median NEES over runs* (per pose, then averaged over the poses; "
         "χ²₃ median 2.37) shows the typical run.",
         "- *landmark ANEES*: the NEES (χ²₂) of every landmark of the final map against its true position (world frame, "
@@ -382,11 +483,23 @@ def plot(path: Path, summary: list[dict[str, Any]], series: dict[str, Any], worl
 
 def write_outputs(out: Path, rows: list[dict[str, Any]], worlds: dict[str, tuple[str, dict[str, Any]]],
                   methods: dict[str, tuple[str, dict[str, Any]]], settings: dict[str, Any], info: dict[str, Any],
-                  wall: float) -> tuple[list[dict[str, Any]], str]:
-    """Analyse the runs and write ``consistency.md``, ``.json`` and ``.png`` under ``out``;
-    returns the summary and the markdown table."""
-    summary, series = analyse(rows, list(worlds), list(methods))
+                  wall: float, kept: dict[str, Any] | None = None) -> tuple[list[dict[str, Any]], str]:
+    """Analyse the runs and write ``consistency.md``, ``.json`` and ``.png`` under ``out``, with the
+    rows of ``kept`` (:func:`load_kept`) for its methods; returns the summary and the markdown table."""
+    kept_methods = kept["methods"] if kept else []
+    fresh, series = analyse(rows, list(worlds), [m for m in methods if m not in kept_methods])
+    for r in fresh:
+        r.update(commit=info.get("commit"), source="this run")
+    if kept:
+        for world, per in kept["series"].items():
+            series.setdefault(world, {}).update(per)
+        rows = rows + kept["runs"]
+    order = {m: i for i, m in enumerate(methods)}
+    summary = sorted(fresh + (kept["summary"] if kept else []),
+                     key=lambda r: (list(worlds).index(r["world"]), order[r["method"]]))
+    series = {w: {m: series[w][m] for m in methods if m in series.get(w, {})} for w in worlds if w in series}
     settings = {**settings, "worlds": worlds, "methods": methods,
+                "kept": {k: v for k, v in kept.items() if k in ("methods", "commit", "wall_s", "machine")} if kept else None,
                 "failures": [{k: r[k] for k in ("world", "method", "seed", "error")} for r in rows if r["error"]]}
     out.mkdir(parents=True, exist_ok=True)
     table = write_markdown(out / "consistency.md", summary, settings, info, wall)
@@ -403,17 +516,30 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"Monte Carlo runs per world and method {default_text(RUNS, QUICK_RUNS)}")
     parser.add_argument("--workers", type=int, default=2,
                         help=f"worker processes; 1: the runs in this process {default_text(2)}")
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), metavar="METHOD",
+                        help="run only these methods and keep the others' rows from the consistency.json in --out "
+                             "(same worlds, runs and configurations) (default: every method)")
     args = parser.parse_args(argv)
     runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
+    methods = {m: METHODS[m] for m in METHODS if m in (args.methods or METHODS)}
+    kept = None
+    if len(methods) < len(METHODS):
+        try:
+            kept = load_kept(args.out / "consistency.json", WORLDS,
+                             {m: spec for m, spec in METHODS.items() if m not in methods}, runs)
+        except ValueError as exc:
+            parser.error(str(exc))
 
     t0 = time.perf_counter()
     info = machine_info()
-    print(f"consistency: {runs} runs × worlds {list(WORLDS)} × methods {list(METHODS)}", flush=True)
-    rows = monte_carlo(WORLDS, METHODS, runs, args.workers)
+    info["commit"] = library_commit()
+    print(f"consistency: {runs} runs × worlds {list(WORLDS)} × methods {list(methods)}"
+          + (f" (kept: {kept['methods']} from {kept['commit']})" if kept else ""), flush=True)
+    rows = monte_carlo(WORLDS, methods, runs, args.workers)
     info["load_average_end"] = load_average()
     wall = time.perf_counter() - t0
     settings = {"quick": args.quick, "runs": runs, "workers": args.workers, "confidence": CONFIDENCE}
-    _, table = write_outputs(args.out, rows, WORLDS, METHODS, settings, info, wall)
+    _, table = write_outputs(args.out, rows, WORLDS, METHODS, settings, info, wall, kept)
     print("\n" + table + f"\n\nwrote {args.out}/consistency.md, .json, .png ({wall:.0f} s)", flush=True)
     return 0
 

@@ -63,16 +63,26 @@ def assert_table_matches(md_rows, values, columns):
 # --------------------------------------------------------------------------- consistency.py
 
 
+CONSISTENCY_WORLDS = {"short toolbox": ("sim:toolbox", {"dt": 0.1, "observe_every": 2}),
+                      "broken": ("sim:toolbox", {"dt": -1.0})}
+
+
+def small_methods(consistency):
+    """The script's methods, FastSLAM 1.0 alone of the two and with 10 particles instead of 100 (time:
+    the script treats both alike)."""
+    return {m: (name, {**config, "particles": 10} if name.startswith("fastslam") else config)
+            for m, (name, config) in consistency.METHODS.items() if m != "fastslam2"}
+
+
 @pytest.fixture(scope="module")
 def consistency_outputs(scripts, tmp_path_factory):
     consistency = scripts[0]
-    worlds = {"short toolbox": ("sim:toolbox", {"dt": 0.1, "observe_every": 2}),
-              "broken": ("sim:toolbox", {"dt": -1.0})}
-    rows = consistency.monte_carlo(worlds, consistency.METHODS, runs=2, workers=1, progress=False)
+    methods = small_methods(consistency)
+    rows = consistency.monte_carlo(CONSISTENCY_WORLDS, methods, runs=2, workers=1, progress=False)
     out = tmp_path_factory.mktemp("consistency")
     settings = {"quick": True, "runs": 2, "workers": 1, "confidence": consistency.CONFIDENCE}
-    summary, _ = consistency.write_outputs(out, rows, worlds, consistency.METHODS, settings,
-                                           consistency.machine_info(), wall=1.0)
+    summary, _ = consistency.write_outputs(out, rows, CONSISTENCY_WORLDS, methods, settings,
+                                           {**consistency.machine_info(), "commit": "abc1234"}, wall=1.0)
     return consistency, rows, summary, out
 
 
@@ -86,15 +96,25 @@ def test_consistency_outputs_agree_with_the_runs(consistency_outputs):
     lo, hi = metrics.anees_bounds(2, 3)
     lm_lo, lm_hi = metrics.anees_bounds(2, 2)
     ok = [s for s in data["summary"] if s["world"] == "short toolbox"]
-    assert [s["method"] for s in ok] == list(consistency.METHODS) == ["ekf", "submap", "dc"]
+    assert list(consistency.METHODS) == ["ekf", "submap", "dc", "fastslam2", "fastslam1"]
+    assert [s["method"] for s in ok] == ["ekf", "submap", "dc", "fastslam1"]
     for s in ok:
-        assert s["runs"] == 2 and s["failed"] == 0
+        assert s["runs"] == 2 and s["failed"] == 0 and s["source"] == "this run" and s["commit"] == "abc1234"
         assert s["band"] == [lo, hi] and s["landmark_band"] == [lm_lo, lm_hi]
         assert s["band_label"] == f"[{lo:.2f}, {hi:.2f}]"
         # the summary is the ANEES of the runs' per-step NEES, recomputed here
         nees = np.array([r["pose_nees"] for r in rows if r["world"] == "short toolbox" and r["method"] == s["method"]])
         # NEES is undefined where the covariance is singular: pose 0 (zero), and for the EKF pose 1
         # (one prediction with a 2-dimensional control noise); elsewhere it is defined in every run
+        if s["method"].startswith("fastslam"):  # NEES undefined where the particles coincide (no spread)
+            defined = np.isfinite(nees).any(axis=0)
+            assert not defined[0] and defined.mean() > 0.9
+            anees = np.nanmean(nees[:, defined], axis=0)
+            assert s["robot_anees"] == pytest.approx(anees.mean(), rel=1e-12)
+            quarters = [np.nanmean(part) for part in np.array_split(np.where(defined, np.nanmean(nees, axis=0), np.nan), 4)]
+            np.testing.assert_allclose(s["robot_quarters"], quarters, rtol=1e-12)
+            assert s["ate"] < 0.5
+            continue
         defined = np.isfinite(nees).all(axis=0)
         assert not defined[0] and defined[2:].all() and not np.isfinite(nees[:, ~defined]).any()
         anees = nees[:, defined].mean(axis=0)
@@ -106,16 +126,47 @@ def test_consistency_outputs_agree_with_the_runs(consistency_outputs):
         np.testing.assert_allclose(np.array(series["robot_anees"], dtype=float)[defined], anees, rtol=1e-4)
         lm = np.array([r["landmark_nees"] for r in rows if r["world"] == "short toolbox" and r["method"] == s["method"]])
         assert s["landmark_anees"] == pytest.approx(lm.mean(), rel=1e-12)
+        quarters = [np.nanmean(part) for part in np.array_split(np.where(defined, nees.mean(axis=0), np.nan), 4)]
+        np.testing.assert_allclose(s["robot_quarters"], quarters, rtol=1e-12)
         assert 0.0 <= s["robot_inside"] <= 1.0 and 0.0 <= s["landmark_inside"] <= 1.0
         # known association on the short toolbox world: both methods are near consistency
         assert 0.5 < s["robot_anees"] < 6.0 and s["ate"] < 0.5
 
 
+def test_consistency_keeps_the_rows_of_methods_not_run(consistency_outputs, tmp_path):
+    """``--methods``: the rows of the methods not run come from the earlier consistency.json, unchanged;
+    a file of another configuration is refused with the field named."""
+    consistency, rows, summary, out = consistency_outputs
+    methods = small_methods(consistency)
+    earlier = out / "consistency.json"
+    kept = consistency.load_kept(earlier, CONSISTENCY_WORLDS, {"dc": methods["dc"]}, runs=2)
+    assert kept["commit"] == "abc1234" and kept["methods"] == ["dc"]
+    fresh = [r for r in rows if r["method"] != "dc"]
+    info = {**consistency.machine_info(), "commit": "def5678"}
+    settings = {"quick": True, "runs": 2, "workers": 1, "confidence": consistency.CONFIDENCE}
+    merged, _ = consistency.write_outputs(tmp_path, fresh, CONSISTENCY_WORLDS, methods, settings, info, 1.0, kept)
+    assert [(s["world"], s["method"]) for s in merged] == [(s["world"], s["method"]) for s in summary]
+    for new, old in zip(merged, summary):
+        assert new["source"] == ("kept: abc1234" if old["method"] == "dc" else "this run")
+        assert new.get("robot_anees") == old.get("robot_anees") and new["runs"] == old["runs"]
+    data = json.loads((tmp_path / "consistency.json").read_text())
+    assert data["series"]["short toolbox"]["dc"] == json.loads(earlier.read_text())["series"]["short toolbox"]["dc"]
+    assert sum(r["method"] == "dc" for r in data["runs"]) == 4 and data["settings"]["kept"]["methods"] == ["dc"]
+    assert "kept from the earlier run" in (tmp_path / "consistency.md").read_text()
+    with pytest.raises(ValueError, match="settings.runs is 2, this run has 3"):
+        consistency.load_kept(earlier, CONSISTENCY_WORLDS, {"dc": methods["dc"]}, runs=3)
+    with pytest.raises(ValueError, match="settings.methods.dc"):
+        consistency.load_kept(earlier, CONSISTENCY_WORLDS, {"dc": ("dc", {})}, runs=2)
+    with pytest.raises(ValueError, match="no earlier results"):
+        consistency.load_kept(tmp_path / "missing.json", CONSISTENCY_WORLDS, {"dc": methods["dc"]}, runs=2)
+
+
 def test_consistency_reports_failed_runs_without_stopping(consistency_outputs):
     consistency, rows, summary, out = consistency_outputs
     broken = [r for r in rows if r["world"] == "broken"]
-    assert len(broken) == 2 * len(consistency.METHODS) and all("dt" in r["error"] for r in broken)
-    assert [(s["runs"], s["failed"]) for s in summary if s["world"] == "broken"] == [(0, 2)] * len(consistency.METHODS)
+    methods = small_methods(consistency)
+    assert len(broken) == 2 * len(methods) and all("dt" in r["error"] for r in broken)
+    assert [(s["runs"], s["failed"]) for s in summary if s["world"] == "broken"] == [(0, 2)] * len(methods)
     assert "## Failed runs" in (out / "consistency.md").read_text()
 
 
