@@ -301,10 +301,11 @@ def analyse(rows: list[dict[str, Any]], worlds: list[str], methods: list[str]) -
 # --------------------------------------------------------------------------- kept rows
 
 
-def _git(*args: str) -> str | None:
-    """A read-only git query in this repository (``None`` outside a checkout)."""
+def _git(*args: str, where: Path | None = None) -> str | None:
+    """A read-only git query in the checkout holding ``where`` (default: this script; ``None``
+    outside a checkout)."""
     try:
-        return subprocess.run(["git", "-C", str(Path(__file__).resolve().parent), *args], capture_output=True,
+        return subprocess.run(["git", "-C", str(where or Path(__file__).resolve().parent), *args], capture_output=True,
                               text=True, check=True).stdout.strip() or None
     except (OSError, subprocess.CalledProcessError):
         return None
@@ -347,7 +348,7 @@ def load_kept(path: Path, worlds: dict[str, tuple[str, dict[str, Any]]],
             raise ValueError(f"{path}: settings.methods.{method} is {settings.get('methods', {}).get(method)}, "
                              f"METHODS has {_plain(spec)}")
     commit = old.get("machine", {}).get("commit") or (
-        f"{c} (the commit that last wrote the file)" if (c := _git("log", "-1", "--format=%h", "--", str(path))) else "unknown")
+        f"{c} (the commit that last wrote the file)" if (c := _git("log", "-1", "--format=%h", "--", path.name, where=path.resolve().parent)) else "unknown")
     summary = [r for r in old["summary"] if r["method"] in methods]
     missing = [(w, m) for w in worlds for m in methods if not any(r["world"] == w and r["method"] == m for r in summary)]
     if missing:
