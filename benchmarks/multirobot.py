@@ -44,6 +44,8 @@ SETTINGS = {
     "no ids, detections + maps": ("nn", True, True),
     "no ids, maps only": ("nn", False, True),
 }
+SETTING_KEYS = dict(zip(["known", "known-detections", "nn", "nn-maps"], SETTINGS))
+"""Short names of the settings for ``--settings``."""
 COLUMNS = [
     ("dataset", "dataset", ""),
     ("setting", "setting", ""),
@@ -75,7 +77,8 @@ def single_robot_ates(dataset) -> list[float]:
     return out
 
 
-def measure(name: str, dataset, figure: Path) -> list[dict[str, Any]]:
+def measure(name: str, dataset, figure: Path, settings: list[str], report=lambda rows: None) -> list[dict[str, Any]]:
+    """The rows of ``dataset`` in each setting; ``report(rows)`` after each setting (partial results)."""
     from submap_slam.multirobot_runner import batch_optimum, evaluate_multirobot, plot_multirobot, run_multirobot
 
     t0 = time.perf_counter()
@@ -84,7 +87,8 @@ def measure(name: str, dataset, figure: Path) -> list[dict[str, Any]]:
           + ", ".join(f"{a:.3f}" for a in single), flush=True)
     rows = []
     batch = None
-    for setting, (mode, detections, maps) in SETTINGS.items():
+    for setting in settings:
+        mode, detections, maps = SETTINGS[setting]
         config = {"front_end": {**FRONT, "local": {"association": {"mode": mode}}}, "use_detections": detections,
                   "use_maps": maps}
         result = run_multirobot(dataset, config)
@@ -114,6 +118,7 @@ def measure(name: str, dataset, figure: Path) -> list[dict[str, Any]]:
         print(f"  {name} / {setting}: {merged['anchored']}/{merged['robots']} anchored, ATE "
               f"{merged.get('ate_world', math.nan):.3f} m, {merged['map_size']} landmarks, {result.total_time:.0f} s",
               flush=True)
+        report(rows)
     return rows
 
 
@@ -124,7 +129,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-steps", type=int, metavar="N",
                         help=f"steps per simulated robot {default_text(SIM_STEPS, QUICK_SIM_STEPS)}")
     parser.add_argument("--seed", type=int, default=0, help=f"simulation seed {default_text(0)}")
+    parser.add_argument("--settings", nargs="+", choices=list(SETTING_KEYS), default=list(SETTING_KEYS),
+                        help="settings to run, in this order (the batch optimum starts from the first one's "
+                             f"solution) {default_text(list(SETTING_KEYS))}")
+    parser.add_argument("--datasets", nargs="+", choices=["sim", "mrclam"], default=["sim", "mrclam"],
+                        help=f"worlds to run {default_text(['sim', 'mrclam'])}")
+    parser.add_argument("--name", default="multirobot",
+                        help="stem of the output files (NAME.md, NAME.json, NAME_sim.png, NAME_mrclam.png) "
+                             f"{default_text('multirobot')}")
     args = parser.parse_args(argv)
+    settings = [SETTING_KEYS[k] for k in args.settings]
     duration = args.duration or (QUICK_DURATION if args.quick else DURATION)
     sim_steps = args.sim_steps or (QUICK_SIM_STEPS if args.quick else SIM_STEPS)
 
@@ -138,38 +152,48 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     print(f"multi-robot benchmark: MRCLAM 1 first {duration:.0f} s, simulated world {sim_steps} steps, seed {args.seed}",
           flush=True)
-    sim = simulate_multirobot(MultiRobotWorldConfig(n_steps=sim_steps), args.seed)
-    rows = measure("simulated, 3 robots", sim, out / "multirobot_sim.png")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the loader's known notes on dataset 1 (docs/datasets.md)
-        mrclam = load_multirobot("mrclam:mrclam/MRCLAM_Dataset1", 0, {"max_duration": duration})
-    rows += measure(f"MRCLAM 1, first {duration:.0f} s", mrclam, out / "multirobot_mrclam.png")
-    wall = time.perf_counter() - t_start
+    def write(rows: list[dict[str, Any]], final: bool) -> tuple[str, str]:
+        wall = time.perf_counter() - t_start
+        table = markdown_table(rows, COLUMNS)
+        merged = [r for r in rows if r["robot"] == "merged"]
+        maps = markdown_table(merged, [("dataset", "dataset", ""), ("setting", "setting", ""),
+                                       ("anchor", "robots anchored", ""), ("ate_world", "ATE all robots [m]", ".3f"),
+                                       ("map_size", "landmarks in map", "d"), ("true_landmarks_seen", "true seen", "d"),
+                                       ("landmark_rmse", "landmark RMSE [m]", ".3f"), ("time", "run [s]", ".0f")])
+        text = "\n\n".join([
+            "# Multi-robot submap SLAM" + ("" if final else " (partial: the run is not over)"),
+            f"`python benchmarks/multirobot.py {' '.join(sys.argv[1:] if argv is None else argv)}`".replace(" `", "`")
+            + f": MRCLAM dataset 1 (all five robots, first {duration:.0f} s) and/or the simulated three-robot world "
+            f"(`msim:default`, {sim_steps} steps, seed {args.seed}): {', '.join(args.datasets)}. Every ATE is the RMS "
+            "position error in the first robot's frame without alignment (the first robot starts at its true pose; the "
+            "others' starts are unknown to the multi-robot runs), except 'aligned alone'. Single-robot runs know their "
+            "start. Start χ²₃: the recovered start against its marginal covariance (χ²₃ 0.999 quantile 16.3). Wall "
+            f"time {wall:.0f} s; {versions_text(info)}.",
+            "## Per robot", table, "## Merged", maps,
+            "MRCLAM landmark RMSE includes landmarks 11 and 17, whose surveyed positions are swapped in the files "
+            "(submap_slam/datasets/mrclam.py).",
+        ])
+        (out / f"{args.name}.md").write_text(text + "\n")
+        write_json(out / f"{args.name}.json", {"duration": duration, "sim_steps": sim_steps, "seed": args.seed,
+                                               "settings": settings, "datasets": args.datasets, "final": final,
+                                               "wall_time": wall, "machine": info, "rows": rows})
+        return table, maps
 
-    table = markdown_table(rows, COLUMNS)
-    merged = [r for r in rows if r["robot"] == "merged"]
-    maps = markdown_table(merged, [("dataset", "dataset", ""), ("setting", "setting", ""),
-                                   ("anchor", "robots anchored", ""), ("ate_world", "ATE all robots [m]", ".3f"),
-                                   ("map_size", "landmarks in map", "d"), ("true_landmarks_seen", "true seen", "d"),
-                                   ("landmark_rmse", "landmark RMSE [m]", ".3f"), ("time", "run [s]", ".0f")])
-    text = "\n\n".join([
-        "# Multi-robot submap SLAM",
-        f"`python benchmarks/multirobot.py{' --quick' if args.quick else ''}`: MRCLAM dataset 1 (all five robots, "
-        f"first {duration:.0f} s) and the simulated three-robot world (`msim:default`, {sim_steps} steps, seed "
-        f"{args.seed}). Every ATE is the RMS position error in the first robot's frame without alignment (the first "
-        "robot starts at its true pose; the others' starts are unknown to the multi-robot runs), except 'aligned "
-        "alone'. Single-robot runs know their start. Start χ²₃: the recovered start against its marginal covariance "
-        f"(χ²₃ 0.999 quantile 16.3). Wall time {wall:.0f} s; {versions_text(info)}.",
-        "## Per robot", table, "## Merged", maps,
-        "MRCLAM landmark RMSE includes landmarks 11 and 17, whose surveyed positions are swapped in the files "
-        "(submap_slam/datasets/mrclam.py).",
-    ])
-    (out / "multirobot.md").write_text(text + "\n")
-    write_json(out / "multirobot.json", {"duration": duration, "sim_steps": sim_steps, "seed": args.seed,
-                                         "wall_time": wall, "machine": info, "rows": rows})
+    rows: list[dict[str, Any]] = []
+    if "sim" in args.datasets:
+        sim = simulate_multirobot(MultiRobotWorldConfig(n_steps=sim_steps), args.seed)
+        rows += measure("simulated, 3 robots", sim, out / f"{args.name}_sim.png", settings,
+                        lambda new: write(rows + new, False))
+    if "mrclam" in args.datasets:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the loader's known notes on dataset 1 (docs/datasets.md)
+            mrclam = load_multirobot("mrclam:mrclam/MRCLAM_Dataset1", 0, {"max_duration": duration})
+        rows += measure(f"MRCLAM 1, first {duration:.0f} s", mrclam, out / f"{args.name}_mrclam.png", settings,
+                        lambda new: write(rows + new, False))
+    table, maps = write(rows, True)
     print(table)
     print(maps)
-    print(f"wrote {out / 'multirobot.md'}, {out / 'multirobot.json'}, figures")
+    print(f"wrote {out / args.name}.md, .json, figures")
     return 0
 
 

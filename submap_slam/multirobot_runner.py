@@ -23,6 +23,7 @@ from threadpoolctl import threadpool_limits
 
 from .estimators.base import EstimatorSetup, LandmarkMap
 from .estimators.multirobot import Anchor, MultiRobotConfig, MultiRobotEstimator
+from .estimators.multirobot_fronts import FrontEnd, FrontEndProcesses, own_frame_setups
 from .evaluation.metrics import ate, landmark_rmse
 from .geometry import compose
 from .multirobot import MultiRobotDataset
@@ -109,15 +110,28 @@ class MultiRobotResult:
 def run_multirobot(dataset: MultiRobotDataset, config: MultiRobotConfig | dict | None = None,
                    blas_threads: int | None = 1) -> MultiRobotResult:
     """Run :class:`~submap_slam.estimators.multirobot.MultiRobotEstimator` on ``dataset``
-    (``blas_threads`` as in :func:`submap_slam.runner.run`: one, the fastest for small filters)."""
+    (``blas_threads`` as in :func:`submap_slam.runner.run`: one, the fastest for small filters;
+    the same in every worker).
+
+    With ``config.parallel_front_ends`` each robot's front end runs in a process of its own
+    (:class:`~submap_slam.estimators.multirobot_fronts.FrontEndProcesses`), the global graph
+    and the anchoring in this one; the result is the sequential run's, bit for bit, given the
+    same ``blas_threads`` (the number of BLAS threads changes the last bits)."""
+    t_start = time.perf_counter()  # the workers' start counts
+    config = config if isinstance(config, MultiRobotConfig) else MultiRobotConfig.model_validate(config or {})
     with threadpool_limits(limits=blas_threads, user_api="blas"):
-        return _run(dataset, config)
+        if not config.parallel_front_ends:
+            return _run(dataset, config, None, t_start)
+        setups = own_frame_setups([EstimatorSetup.from_dataset(d) for d in dataset.robots])
+        streams = [list(d.steps) for d in dataset.robots]
+        with FrontEndProcesses(setups, config.front_end, streams, not config.known, blas_threads=blas_threads) as workers:
+            return _run(dataset, config, workers.fronts, t_start)
 
 
-def _run(dataset: MultiRobotDataset, config: MultiRobotConfig | dict | None) -> MultiRobotResult:
-    t_start = time.perf_counter()
+def _run(dataset: MultiRobotDataset, config: MultiRobotConfig, fronts: list[FrontEnd] | None,
+         t_start: float) -> MultiRobotResult:
     setups = [EstimatorSetup.from_dataset(d) for d in dataset.robots]
-    est = MultiRobotEstimator(setups, dataset.robot_sensor, config)
+    est = MultiRobotEstimator(setups, dataset.robot_sensor, config, fronts)
     streams = [_events(r, d.steps) for r, d in enumerate(dataset.robots)]
     det = dataset.detections
     next_det = 0

@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from submap_slam.datasets.multirobot_sim import MultiRobotWorldConfig, simulate_multirobot
+from submap_slam.datasets.multirobot_sim import (
+    MultiRobotWorldConfig,
+    simulate_multirobot,
+)
 from submap_slam.fusion.multirobot import (
     MultiRobotGraph,
     robot_base_key,
@@ -239,3 +242,94 @@ def test_robot_detection_factor_with_zero_local_poses_is_gtsams_bearing_range_fa
         assert ours.error(values) == pytest.approx(theirs.error(values), rel=1e-9)
         np.testing.assert_allclose(ours.linearize(values).information(), theirs.linearize(values).information(),
                                    rtol=1e-6, atol=1e-8)
+
+
+# ------------------------------------------------------------------ front ends in parallel
+
+
+class _Messages(list):
+    """A worker's message queue, in this process."""
+
+    put = list.append
+
+
+def _replayed_fronts(world, config: dict, chunk: int):
+    """Each robot's front end run to the end here (the worker's loop), then replayed from its messages."""
+    from submap_slam.estimators.base import EstimatorSetup
+    from submap_slam.estimators.multirobot import MultiRobotConfig
+    from submap_slam.estimators.multirobot_fronts import (
+        ReplayedFrontEnd,
+        _front_end_worker,
+        own_frame_setups,
+    )
+
+    cfg = MultiRobotConfig.model_validate(config)
+    setups = own_frame_setups([EstimatorSetup.from_dataset(d) for d in world.robots])
+    fronts = []
+    for r, (setup, data) in enumerate(zip(setups, world.robots)):
+        out = _Messages()
+        _front_end_worker(r, setup, cfg.front_end, list(data.steps), not cfg.known, out, chunk, 1)
+        fronts.append(ReplayedFrontEnd(r, iter(out).__next__, cfg.known))
+    return cfg, fronts
+
+
+def _assert_same_run(a, b) -> None:
+    for ta, tb in zip(a.robots, b.robots, strict=True):
+        assert ta.anchored == tb.anchored and (ta.anchor is None) == (tb.anchor is None), ta.name
+        if ta.anchor is not None:
+            assert (ta.anchor.how, ta.anchor.time, ta.anchor.partner) == (tb.anchor.how, tb.anchor.time, tb.anchor.partner)
+            np.testing.assert_array_equal(ta.anchor.frame, tb.anchor.frame)
+        np.testing.assert_array_equal(ta.poses, tb.poses)
+        np.testing.assert_array_equal(ta.pose_covs, tb.pose_covs)
+        np.testing.assert_array_equal(ta.frame, tb.frame)
+    np.testing.assert_array_equal(a.landmarks.labels, b.landmarks.labels)
+    np.testing.assert_array_equal(a.landmarks.xy, b.landmarks.xy)
+    np.testing.assert_array_equal(a.landmark_truth_ids, b.landmark_truth_ids)
+    np.testing.assert_array_equal(a.detection_edges, b.detection_edges)
+    assert a.diagnostics == b.diagnostics
+
+
+def test_replayed_front_ends_give_the_live_run_bit_for_bit(world):
+    """Withheld ids, detections and maps (anchoring by both, cross-robot and front-end merges):
+    the estimator over front ends replayed from their messages (small chunks: snapshots and
+    chunk ends interleave) is the estimator over the live front ends."""
+    from threadpoolctl import threadpool_limits
+
+    from submap_slam.multirobot_runner import _run
+
+    config = _config("nn", detections=True, maps=True)
+    live = run_multirobot(world, config)  # one BLAS thread, as below: BLAS threads change the last bits
+    assert sum(t.anchored for t in live.robots) == 3 and live.diagnostics.get("cross_robot_merges", 0) > 0
+    cfg, fronts = _replayed_fronts(world, config, chunk=7)
+    with threadpool_limits(limits=1, user_api="blas"):
+        replayed = _run(world, cfg, fronts, 0.0)
+    _assert_same_run(live, replayed)
+
+
+def test_front_ends_in_processes_give_the_sequential_run():
+    world = simulate_multirobot(MultiRobotWorldConfig(num_robots=2, n_steps=200), seed=0)
+    config = _config("known", detections=True, maps=True)
+    sequential = run_multirobot(world, config)
+    assert sequential.robots[1].anchored
+    _assert_same_run(sequential, run_multirobot(world, {**config, "parallel_front_ends": True}))
+
+
+def test_a_replay_out_of_step_with_its_stream_is_refused():
+    world = simulate_multirobot(MultiRobotWorldConfig(num_robots=2, n_steps=20), seed=0)
+    cfg, fronts = _replayed_fronts(world, _config("known", detections=True, maps=True), chunk=50)
+    step = world.robots[1].steps[0]
+    fronts[1].process(step)
+    with pytest.raises(RuntimeError, match="robot 1's front end: step 1 is at"):
+        fronts[1].process(step)  # step 0 again
+
+
+def test_a_failing_front_end_process_is_named():
+    from submap_slam.estimators.base import EstimatorSetup
+    from submap_slam.estimators.multirobot_fronts import FrontEndProcesses
+    from submap_slam.estimators.submap import SubmapConfig
+
+    world = simulate_multirobot(MultiRobotWorldConfig(num_robots=1, n_steps=5), seed=0)
+    setup = EstimatorSetup.from_dataset(world.robots[0])
+    with pytest.raises(RuntimeError, match="robot 0's front end failed"):
+        with FrontEndProcesses([setup], SubmapConfig(), [[None]], hide_ids=True) as workers:
+            workers.fronts[0].process(world.robots[0].steps[0])

@@ -2,7 +2,9 @@
 
 Each robot runs its own submap front end, a
 :class:`~submap_slam.estimators.submap.SubmapEstimator` started at the origin of its own frame
-(the first robot at the dataset's start: its frame is the world frame). Its closed submaps
+(the first robot at the dataset's start: its frame is the world frame), read through
+:class:`~submap_slam.estimators.multirobot_fronts.FrontEnd`: in this process, or each in a
+process of its own (``submap_slam/estimators/multirobot_fronts.py``). Its closed submaps
 enter one global graph (:class:`~submap_slam.fusion.multirobot.MultiRobotGraph`) once the robot
 is **anchored**, i.e. once its frame in the world is known; until then its submaps are a
 piece of their own (its front end's own graph). A robot is anchored by
@@ -46,13 +48,25 @@ from scipy.optimize import least_squares
 from scipy.stats import chi2
 
 from ..association.ccda import CCDAConfig, fit_se2, match_maps
-from ..fusion.multirobot import MultiRobotGraph, robot_detection_error, robot_detection_noise
+from ..fusion.multirobot import (
+    MultiRobotGraph,
+    robot_detection_error,
+    robot_detection_noise,
+)
 from ..fusion.strategies import information_fusion
-from ..geometry import compose, compose_jacobians, inverse, rotation, transform_points, wrap_angle
+from ..geometry import (
+    compose,
+    compose_jacobians,
+    inverse,
+    rotation,
+    transform_points,
+    wrap_angle,
+)
 from ..models import RangeBearingSensor
 from ..stream import Step
 from .base import EstimatorSetup, LandmarkMap
-from .submap import SubmapConfig, SubmapEstimator
+from .multirobot_fronts import FrontEnd, LiveFrontEnd, own_frame_setups
+from .submap import SubmapConfig
 
 __all__ = ["MultiRobotConfig", "MultiRobotEstimator", "Anchor", "ID_STRIDE"]
 
@@ -86,6 +100,9 @@ class MultiRobotConfig(BaseModel):
         anchor_max_sigma_theta: rad, largest heading σ of an accepted frame.
         detection_gate: χ²₂ confidence of the gate on a detection factor against the estimate.
         solver: of the global graph.
+        parallel_front_ends: run each robot's front end in a process of its own
+            (:class:`~submap_slam.estimators.multirobot_fronts.FrontEndProcesses`; read by
+            :func:`~submap_slam.multirobot_runner.run_multirobot`): the same result, bit for bit.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -105,6 +122,7 @@ class MultiRobotConfig(BaseModel):
     anchor_max_sigma_theta: float = Field(math.radians(5.0), gt=0)
     detection_gate: float = Field(0.9999, gt=0, lt=1)
     solver: Literal["isam2", "lm"] = "isam2"
+    parallel_front_ends: bool = False
 
     @property
     def known(self) -> bool:
@@ -143,7 +161,7 @@ class _Detection:
 
 @dataclass
 class _Robot:
-    front: SubmapEstimator
+    front: FrontEnd
     steps: int = 0  # poses processed (run pose index of the current pose)
     seen: int = 0  # closed submaps handled
     anchor: Anchor | None = None
@@ -162,18 +180,23 @@ class MultiRobotEstimator:
             own origin, unknown).
         robot_sensor: noise of the robot-to-robot detections.
         config: :class:`MultiRobotConfig` or a dict of its fields.
+        fronts: the robots' front ends, built on :func:`~submap_slam.estimators.multirobot_fronts.own_frame_setups`
+            ``(setups)`` with ``config.front_end`` — e.g. replayed from worker processes
+            (:class:`~submap_slam.estimators.multirobot_fronts.FrontEndProcesses`); by default
+            each is a :class:`~submap_slam.estimators.multirobot_fronts.LiveFrontEnd` in this process.
     """
 
     def __init__(self, setups: list[EstimatorSetup], robot_sensor: RangeBearingSensor,
-                 config: MultiRobotConfig | dict | None = None):
+                 config: MultiRobotConfig | dict | None = None, fronts: list[FrontEnd] | None = None):
         self.config = config if isinstance(config, MultiRobotConfig) else MultiRobotConfig.model_validate(config or {})
         self.known = self.config.known
         self.robot_sensor = robot_sensor
         self.setups = setups
-        self.robots: list[_Robot] = []
-        for r, setup in enumerate(setups):
-            own = setup if r == 0 else EstimatorSetup(setup.motion, setup.sensor, np.zeros(3), np.zeros((3, 3)))
-            self.robots.append(_Robot(SubmapEstimator(own, self.config.front_end)))
+        if fronts is None:
+            fronts = [LiveFrontEnd(own, self.config.front_end) for own in own_frame_setups(setups)]
+        if len(fronts) != len(setups):
+            raise ValueError(f"MultiRobotEstimator: {len(fronts)} front ends for {len(setups)} robots")
+        self.robots: list[_Robot] = [_Robot(front) for front in fronts]
         self.graph = MultiRobotGraph(setups[0].initial_pose, setups[0].initial_cov, self.config.solver)
         self.robots[0].anchor = Anchor(0.0, "start", np.zeros(3), np.zeros((3, 3)))
         self.detections: list[_Detection] = []
@@ -235,7 +258,7 @@ class MultiRobotEstimator:
 
     def _gid(self, robot: int, g: int) -> int:
         """Global id of robot ``robot``'s front-end landmark ``g`` (aliases followed)."""
-        g = int(self.robots[robot].front.matching.canonical(g))
+        g = self.robots[robot].front.canonical(g)
         gid = g if self.known else robot * ID_STRIDE + g
         while gid in self.alias:
             gid = self.alias[gid]
@@ -243,8 +266,7 @@ class MultiRobotEstimator:
 
     def _insert(self, robot: int, submap) -> None:
         state = self.robots[robot]
-        matching = state.front.matching
-        fronts = [int(matching.global_of[int(lb)]) for lb in submap.labels.tolist()]
+        fronts = [state.front.front_id(lb) for lb in submap.labels.tolist()]
         ids = np.array([self._gid(robot, g) for g in fronts], dtype=np.int64)
         self.graph.add_submap(robot, submap.state, submap.cov, ids)
         for g, gid in zip(fronts, ids.tolist()):
@@ -263,11 +285,11 @@ class MultiRobotEstimator:
         front = self.robots[robot].front
         copies = []
         for s in front.submaps:
-            base = front.fusion.base(s.index)
+            base = front.base(s.index)
             R = rotation(float(base[2]))
             xy = transform_points(base, s.landmarks)
             for lb, p, c in zip(s.labels.tolist(), xy, s.landmark_covs):
-                copies.append((self._gid(robot, int(front.matching.global_of[int(lb)])), p, R @ c @ R.T))
+                copies.append((self._gid(robot, front.front_id(lb)), p, R @ c @ R.T))
         return information_fusion(copies)
 
     def _global_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -279,9 +301,8 @@ class MultiRobotEstimator:
             for s in state.front.submaps[: self.graph.submaps.get(r, 0)]:
                 base = self.graph.base(r, s.index)
                 R = rotation(float(base[2]))
-                matching = state.front.matching
                 for lb, c in zip(s.labels.tolist(), s.landmark_covs):
-                    ids.append(self._gid(r, int(matching.global_of[int(lb)])))
+                    ids.append(self._gid(r, state.front.front_id(lb)))
                     covs.append(R @ c @ R.T)
         copies = [(g, self.graph.landmark(g), c) for g, c in zip(ids, covs) if self.graph.landmark(g) is not None]
         gids, _, cov = information_fusion(copies)
@@ -345,7 +366,7 @@ class MultiRobotEstimator:
         robots' landmarks under the graph's prior; matched pairs merged."""
         state = self.robots[robot]
         submap = state.front.submaps[state.seen - 1]
-        own = {self._gid(robot, int(state.front.matching.global_of[int(lb)])) for lb in submap.labels.tolist()}
+        own = {self._gid(robot, state.front.front_id(lb)) for lb in submap.labels.tolist()}
         glob_ids, glob_xy, glob_cov = self._global_map()
         others = np.array([g // ID_STRIDE != robot for g in glob_ids.tolist()], dtype=bool)
         mine = np.isin(glob_ids, list(own))
@@ -376,7 +397,7 @@ class MultiRobotEstimator:
         n = self.graph.submaps.get(robot)
         if n is None:
             return self.robots[robot].anchor.frame
-        return compose(self.graph.base(robot, n), inverse(self.robots[robot].front.fusion.base(n)))
+        return compose(self.graph.base(robot, n), inverse(self.robots[robot].front.base(n)))
 
     def _anchor_by_detections(self, robot: int, force: bool = False) -> None:
         cfg = self.config
@@ -468,7 +489,7 @@ class MultiRobotEstimator:
         state = self.robots[robot]
         state.anchor = anchor
         front = state.front
-        self.graph.add_robot(robot, compose(anchor.frame, front.fusion.base(0)))
+        self.graph.add_robot(robot, compose(anchor.frame, front.base(0)))
         for s in front.submaps[: state.seen]:
             self._insert(robot, s)
         self._add_detection_factors()
