@@ -160,3 +160,29 @@ def test_unknown_association_run_maps_every_landmark_once(monte_carlo):
     assert e["landmarks_matched"] == known["landmarks"]
     assert e["landmarks"] <= 1.1 * known["landmarks"]
     assert e["ate"] < 1.5 * known["ate"] + 0.05
+
+
+def test_kept_bases_do_not_change_the_map_or_the_joins():
+    """Stored poses are extra state rows that no constraint touches: with or without them, on a
+    nonlinear run (toolbox world, heading uncertain), the final map (means and covariances) and
+    every join's χ² are the same (to 1e-9): the bases' bookkeeping cannot move the features."""
+    world = simulate(ToolboxWorldConfig(dt=0.1, observe_every=2), seed=4)
+    maps, joins = {}, {}
+    for keep in (True, False):
+        est = DCEstimator(EstimatorSetup.from_dataset(world), {"local": KNOWN, "keep_bases": keep,
+                                                               "closing": {"max_steps": 40}})
+        for step in world.steps[:600]:
+            est.process(step)
+        est.finalize()
+        d = est.diagnostics()
+        maps[keep], joins[keep] = est.global_map(), (d["join_pairs"], d["join_chi2"])
+    with_bases, without = maps[True], maps[False]
+    assert with_bases.num_poses == d["local_maps"] - 1 > 10 and without.num_poses == 0
+    n = 3 + 2 * without.num_features
+    np.testing.assert_array_equal(with_bases.labels, without.labels)
+    np.testing.assert_allclose(with_bases.x[:n], without.x, atol=1e-9)
+    np.testing.assert_allclose(with_bases.P[:n, :n], without.P, atol=1e-9)
+    np.testing.assert_array_equal(joins[True][0], joins[False][0])
+    assert (joins[True][0] > 0).sum() > 5
+    np.testing.assert_array_equal(joins[True][1] == 0, joins[True][0] == 0)  # χ² 0 exactly where nothing is matched
+    np.testing.assert_allclose(joins[True][1], joins[False][1], rtol=1e-9, atol=1e-9)

@@ -296,6 +296,7 @@ class DCEstimator(Estimator):
         d["joins"] = len(self._joins)
         d["join_time"] = np.array([j["time"] for j in self._joins])
         d["join_pairs"] = np.array([j["pairs"] for j in self._joins], dtype=np.int64)
+        d["join_chi2"] = np.array([j["d2"] for j in self._joins])  # χ² of each join's constraints, 2·pairs dof
         d["join_features"] = np.array([j["features_a"] + j["features_b"] for j in self._joins], dtype=np.int64)
         if self._nis:
             nis = np.array(self._nis)
