@@ -265,6 +265,9 @@ class ReplayedFrontEnd(FrontEnd):
             if isinstance(message, _Final):
                 self._final = message
                 continue
+            if message.first != len(self._labels):
+                raise RuntimeError(f"robot {self.robot}'s front end: steps from {message.first} received after "
+                                   f"{len(self._labels)} steps")
             self._labels.extend(message.labels)
             self._times.extend(message.times.tolist())
             self._poses.extend(zip(message.poses, message.covs))
