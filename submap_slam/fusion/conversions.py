@@ -6,8 +6,9 @@ import math
 
 import gtsam
 import numpy as np
+from scipy.linalg import solve_triangular
 
-__all__ = ["pose_cov_body_to_world", "pose_cov_world_to_body", "pose_key", "landmark_key", "base_key", "key_index", "to_pose2", "from_pose2", "gaussian", "robust", "REGULARISATION"]
+__all__ = ["pose_cov_body_to_world", "pose_cov_world_to_body", "pose_key", "landmark_key", "base_key", "key_index", "to_pose2", "from_pose2", "gaussian", "whitening", "robust", "REGULARISATION"]
 
 REGULARISATION = 1e-7
 """Added to the diagonal of covariances given to GTSAM: a step's covariance from (v, ω) is rank 2,
@@ -52,6 +53,19 @@ def gaussian(cov: np.ndarray, regularisation: float = REGULARISATION) -> gtsam.n
     """
     cov = np.asarray(cov, dtype=float)
     return gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T) + regularisation * np.eye(len(cov)))
+
+
+def whitening(cov: np.ndarray, regularisation: float = REGULARISATION) -> np.ndarray:
+    """``(d, d)`` lower-triangular ``W = L⁻¹`` with ``L Lᵀ`` the covariance that :func:`gaussian`
+    models (``cov`` symmetrised, plus ``regularisation`` on the diagonal): ``WᵀW = Σ⁻¹``, so
+    ``|W e|²`` is the Mahalanobis norm of ``e`` (for factors that whiten their own error).
+
+    Raises:
+        numpy.linalg.LinAlgError: the regularised covariance is not positive definite.
+    """
+    cov = np.asarray(cov, dtype=float)
+    L = np.linalg.cholesky(0.5 * (cov + cov.T) + regularisation * np.eye(len(cov)))
+    return solve_triangular(L, np.eye(len(cov)), lower=True)
 
 
 def robust(noise: gtsam.noiseModel.Base, kernel: str | None, threshold: float) -> gtsam.noiseModel.Base:

@@ -20,6 +20,7 @@ import gtsam
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from ..models import CartesianSensor
 from .conversions import from_pose2, landmark_key, pose_cov_body_to_world, pose_key, to_pose2
 from .covariance import factor_joint_covariances, key_dim
 from .slam_factors import CARTESIAN_GROUP_SIZE, detection_factors, odometry_factor
@@ -80,7 +81,8 @@ def _submap_problem(first_pose, start_poses, steps, detections, sensor, landmark
     """The odometry and detection factors of one submap (arguments as in :func:`smooth_submap`;
     the factors of :mod:`~submap_slam.fusion.slam_factors`, as in the batch solver: a Cartesian
     factor per :data:`~submap_slam.fusion.slam_factors.CARTESIAN_GROUP_SIZE` detections of
-    consecutive scans), and the initial values of its poses and landmarks."""
+    consecutive scans; range-bearing factors, one per detection, built in one call so that they
+    share one noise model), and the initial values of its poses and landmarks."""
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for t, pose in enumerate(start_poses):
@@ -90,9 +92,10 @@ def _submap_problem(first_pose, start_poses, steps, detections, sensor, landmark
     for t, (delta, cov) in enumerate(steps):
         graph.add(odometry_factor(pose_key(first_pose + t), pose_key(first_pose + t + 1), delta, cov))
     group: list[tuple[int, int, np.ndarray]] = []  # (pose key, landmark key, z) of whole scans
+    group_size = CARTESIAN_GROUP_SIZE if isinstance(sensor, CartesianSensor) else np.inf
     for n, (t, z, gids) in enumerate(detections):
         group.extend((pose_key(first_pose + t), landmark_key(g), zi) for g, zi in zip(gids.tolist(), z))
-        if group and (len(group) >= CARTESIAN_GROUP_SIZE or n == len(detections) - 1):
+        if group and (len(group) >= group_size or n == len(detections) - 1):
             poses, lms, zs = zip(*group)
             for factor in detection_factors(sensor, poses, lms, np.array(zs, dtype=float)):
                 graph.add(factor)

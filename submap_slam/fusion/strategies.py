@@ -98,6 +98,8 @@ class FusionStrategy(ABC):
         solver: ``"isam2"`` or ``"lm"``.
         loop_kernel, kernel_threshold: robust kernel of loop-closure factors and its width in σ
             (:func:`~.conversions.robust`); used by strategies that add such factors.
+        relinearize_threshold, relinearize_skip: iSAM2's relinearisation (see
+            :class:`~.graph.IncrementalGraph`).
     """
 
     name: ClassVar[str]
@@ -107,11 +109,12 @@ class FusionStrategy(ABC):
     known landmark ids, the estimator then computes no loop-closure transforms at all."""
 
     def __init__(self, initial_pose: np.ndarray, initial_cov: np.ndarray, solver: Literal["isam2", "lm"] = "isam2",
-                 loop_kernel: str | None = None, kernel_threshold: float = 1.345):
+                 loop_kernel: str | None = None, kernel_threshold: float = 1.345,
+                 relinearize_threshold: float = 0.1, relinearize_skip: int = 10):
         initial_pose = np.asarray(initial_pose, dtype=float)
         self._initial_cov = np.asarray(initial_cov, dtype=float)
         self._loop_noise = (loop_kernel, kernel_threshold)
-        self.graph = IncrementalGraph(solver)
+        self.graph = IncrementalGraph(solver, relinearize_threshold, relinearize_skip)
         self.graph.add(pose_prior_factor(base_key(0), initial_pose, self._initial_cov, ANCHOR_SIGMA))
         self.graph.insert(base_key(0), to_pose2(initial_pose))
         self._submaps: list[_Fused] = []

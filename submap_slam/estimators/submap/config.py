@@ -83,6 +83,12 @@ class SubmapConfig(BaseModel):
             graph, so its cost grows with the map; solving every ``k`` closures divides that
             cost by about ``k`` (``docs/methods.md``). In between, a new base is its predecessor
             composed with the submap's end pose, and matching uses those estimates.
+        relinearize_threshold, relinearize_skip: iSAM2's relinearisation in the global solve
+            (``solver="isam2"``): a variable whose update exceeds the threshold (m, rad) is
+            relinearised, checked every ``relinearize_skip`` updates. The defaults 0.1 / 10 are
+            GTSAM's. Relinearising is about half of the iSAM2 time on a map revisited everywhere
+            (``docs/speed.md``); a larger skip or threshold is cheaper and moves the estimates
+            between closures (which matching reads), not the final solve's optimum.
         refine_submaps: close each submap with a batch solve of its own odometry and detections
             (:func:`~submap_slam.fusion.smoothing.refine_submap`, pose 0 fixed) started from the
             EKF's estimate, and fuse that instead of the filtered state: the EKF linearises each
@@ -110,6 +116,8 @@ class SubmapConfig(BaseModel):
     fusion: Literal["joint", "pose_graph"] = "joint"
     solver: Literal["isam2", "lm"] = "isam2"
     update_every: int = Field(1, ge=1)
+    relinearize_threshold: float = Field(0.1, gt=0)
+    relinearize_skip: int = Field(10, ge=1)
     refine_submaps: bool = True
     final_batch: bool = True
     covariances: bool = True

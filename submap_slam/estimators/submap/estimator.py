@@ -61,7 +61,8 @@ class SubmapEstimator(Estimator):
         self.timing = {"matching": 0.0, "fusion": 0.0, "finalize": 0.0}
         self.batch_stats: dict[str, float] = {}
         self.fusion = make_fusion(cfg.fusion, setup.initial_pose, setup.initial_cov, cfg.solver,
-                                  cfg.loop_closure.robust_kernel, cfg.loop_closure.kernel_threshold)
+                                  cfg.loop_closure.robust_kernel, cfg.loop_closure.kernel_threshold,
+                                  cfg.relinearize_threshold, cfg.relinearize_skip)
         self.pieces = UnanchoredPieces()
         self.matching = SubmapMatcher(cfg, self.known, self.fusion, self.pieces, self.counts)
         self.local = LocalMap(setup, cfg, self.known, self.counts, self.fusion.warnings)
