@@ -21,10 +21,12 @@ Run from the repository root::
 
     python benchmarks/local_step.py --before ed49f2f   # full run, 30-60 minutes on 2 busy cores
     python benchmarks/local_step.py --before ed49f2f --e2e after   # the end-to-end world at the working tree only
+    python benchmarks/local_step.py --before ed49f2f --e2e-modes known   # end to end with known association only
     python benchmarks/local_step.py --quick            # smoke run, small worlds, about a minute
 
 Outputs (``--out``, default ``benchmarks/results``): ``local_step.md``, ``local_step.json``,
-``local_step.png``.
+``local_step.png``; with ``--no-local`` (the end-to-end world only) ``local_step_e2e.md`` and
+``local_step_e2e.json``.
 """
 
 from __future__ import annotations
@@ -199,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--e2e", choices=("both", "after", "none"), default="both",
                         help="which versions run the end-to-end world (with --before; 'none' skips it) "
                              f"{default_text('both')}")
+    parser.add_argument("--no-local", action="store_true",
+                        help="skip the local-step measurement (item 1): only the end-to-end world")
+    parser.add_argument("--e2e-modes", nargs="+", choices=MODES, default=list(MODES), metavar="MODE",
+                        help=f"association modes of the end-to-end world ({', '.join(MODES)}) {default_text(' '.join(MODES))}")
     parser.add_argument("--timeout", type=float, default=1800.0, metavar="SECONDS",
                         help=f"wall time allowed per child {default_text(1800)}")
     parser.add_argument("--seed", type=int, default=0, help=f"simulation seed {default_text(0)}")
@@ -220,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.before:
             export_revision(args.before, Path(tmp))
             versions.insert(0, ("before", Path(tmp)))
-        for version, library in versions:
+        for version, library in [] if args.no_local else versions:
             spec = {"kind": "local", "landmarks": local_world[0], "steps": local_world[1], "seed": args.seed,
                     "modes": list(MODES), "sizes": list(SIZES)}
             child = in_child(spec, library, args.timeout, f"local steps, {version}")
@@ -229,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {version:6s} {row['mode']:5s} map ≤ {row['size']:2d}: median {row['cpu_median_ms']:.3f} ms "
                       f"CPU, p99 {row['cpu_p99_ms']:.3f}, worst {row['cpu_max_ms']:.2f}", flush=True)
         for version, library in [v for v in versions if args.e2e == "both" or args.e2e == v[0]]:
-            for mode in MODES:
+            for mode in args.e2e_modes:
                 spec = {"kind": "e2e", "landmarks": e2e_world[0], "steps": e2e_world[1], "seed": args.seed, "mode": mode}
                 child = in_child(spec, library, args.timeout, f"end to end, {mode}, {version}")
                 row = {"version": version, "mode": mode, **child.outcome_row(args.timeout)}
@@ -240,16 +246,20 @@ def main(argv: list[str] | None = None) -> int:
     add_speedups(e2e_rows, ("mode",), "total_s")
     total_wall = time.perf_counter() - t_start
 
-    local_table = markdown_table(local_rows, LOCAL_COLUMNS)
+    local_table = markdown_table(local_rows, LOCAL_COLUMNS) if local_rows else "(not run)"
     e2e_table = markdown_table(e2e_rows, E2E_COLUMNS) if e2e_rows else "(not run)"
-    settings = {"quick": args.quick, "before": args.before, "e2e": args.e2e, "seed": args.seed, "world": SCALING_WORLD,
+    settings = {"quick": args.quick, "before": args.before, "e2e": args.e2e, "e2e_modes": args.e2e_modes,
+                "local": not args.no_local,
+                "seed": args.seed, "world": SCALING_WORLD,
                 "local_world": local_world, "e2e_world": e2e_world, "sizes": list(SIZES), "targets": TARGETS,
                 "after_commit": after_commit}
     lines = [
         "# Local EKF step: cost before and after",
         "",
         (f"`python benchmarks/local_step.py{' --quick' if args.quick else ''}"
-         f"{f' --before {args.before}' if args.before else ''}{f' --e2e {args.e2e}' if args.e2e != 'both' else ''}`. "
+         f"{f' --before {args.before}' if args.before else ''}{f' --e2e {args.e2e}' if args.e2e != 'both' else ''}"
+         f"{f' --e2e-modes {chr(32).join(args.e2e_modes)}' if list(args.e2e_modes) != list(MODES) else ''}"
+         f"{' --no-local' if args.no_local else ''}`. "
          f"\"before\": the library of git revision `{args.before}`; \"after\": the working tree at "
          f"`{settings['after_commit']}`. Ratios are from this one run."),
         "",
@@ -278,12 +288,16 @@ def main(argv: list[str] | None = None) -> int:
         "",
     ]
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "local_step.md").write_text("\n".join(lines))
-    write_json(args.out / "local_step.json", {"settings": settings, "machine": info, "total_wall_s": total_wall,
-                                              "local": local_rows, "end_to_end": e2e_rows}, indent=2)
-    plot(args.out / "local_step.png", local_rows)
+    stem = "local_step_e2e" if args.no_local else "local_step"  # an end-to-end-only run keeps the local results
+    (args.out / f"{stem}.md").write_text("\n".join(lines))
+    write_json(args.out / f"{stem}.json", {"settings": settings, "machine": info, "total_wall_s": total_wall,
+                                           "local": local_rows, "end_to_end": e2e_rows}, indent=2)
+    written = [args.out / f"{stem}.md", args.out / f"{stem}.json"]
+    if local_rows:
+        plot(args.out / f"{stem}.png", local_rows)
+        written.append(args.out / f"{stem}.png")
     print("\n".join(lines))
-    print(f"wrote {args.out / 'local_step.md'}, {args.out / 'local_step.json'}, {args.out / 'local_step.png'}")
+    print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
 

@@ -147,7 +147,8 @@ def test_cartesian_grouping_does_not_change_the_solution():
         steps.append(Step(float(k + 1), 1.0, u, _obs(z, seen)))
     results = []
     for size in (1, 5, 1000):
-        est, _ = _solve(_setup(motion, sensor), steps, {"cartesian_factor_size": size, "initialisation": "isam2"})
+        est, _ = _solve(_setup(motion, sensor), steps, {"cartesian_model": "python", "cartesian_factor_size": size,
+                                                         "initialisation": "isam2"})
         graph = est.problem.graph
         n_custom = sum(isinstance(graph.at(i), gtsam.CustomFactor) for i in range(graph.size()))
         results.append((est.trajectory(), est.diagnostics()["final_error"], n_custom))

@@ -74,13 +74,20 @@ class BatchConfig(BaseModel):
             re-eliminates the top of the Bayes tree whatever its size, so one update per step is
             the slowest choice: 14 000 procedural steps took 132 s one step at a time, 17 s ten
             steps at a time, with QR.
-        cartesian_factor_size: with a :class:`~submap_slam.models.CartesianSensor`, detections (whole
-            scans, consecutive) per Python ``CustomFactor``. Inside GTSAM's optimisers every call
-            of a Python factor copies the whole ``Values`` (measured: 0.65 µs per variable per
-            call), so one factor per scan costs O(poses) each: on Victoria Park (6969 poses, 3331
-            scans with detections) a Gauss–Newton iteration took 12 s with one factor per scan.
-            Grouping bounds the number of calls; a group densely couples its poses and landmarks
-            in the elimination, which stays cheap for groups of tens of detections.
+        cartesian_model: with a :class:`~submap_slam.models.CartesianSensor`, how a detection
+            enters the graph (:mod:`~submap_slam.fusion.slam_factors`): ``"delta"`` (default)
+            one compiled ``gtsam_unstable.DeltaFactor`` per detection; ``"python"`` grouped
+            Python ``CustomFactor``s of ``cartesian_factor_size`` detections, the same error.
+            On the Victoria Park iSAM file both reach ½χ² 3038.75642 (equal to 1e-12 relative;
+            poses within 5e-6 m) and ``"delta"`` took 3.6× less CPU time (36 s against 129 s,
+            ``docs/speed.md``); ``"bearing_range"`` built-in factors with the noise propagated
+            to first order (a different objective).
+        cartesian_factor_size: with ``cartesian_model="python"``, detections (whole scans,
+            consecutive) per Python ``CustomFactor``. Each call of a Python factor has a fixed
+            cost (a Python call and numpy work, about 7 µs of GTSAM overhead with GTSAM 4.3,
+            which does not copy the ``Values``: the same with 100 or 20 000 variables), so few
+            large factors are cheaper than one per detection; a group densely couples its poses
+            and landmarks in the elimination, which stays cheap for groups of tens of detections.
         covariances: compute the marginal covariance of every pose and landmark with
             ``gtsam.Marginals`` after the solve (28 s for the 178 495 poses and 1013 landmarks of
             the large procedural world, about 15 % of the solve); ``False`` leaves them NaN.
@@ -98,6 +105,7 @@ class BatchConfig(BaseModel):
     isam2_relinearize_threshold: float = Field(0.1, gt=0)
     isam2_relinearize_skip: int = Field(10, ge=1)
     isam2_update_every: int = Field(10, ge=1)
+    cartesian_model: Literal["delta", "python", "bearing_range"] = "delta"
     cartesian_factor_size: int = Field(CARTESIAN_GROUP_SIZE, ge=1)
     covariances: bool = True
 
@@ -140,7 +148,8 @@ class BatchEstimator(Estimator):
 
     def _new_problem(self) -> FullSlamProblem:
         setup, cfg = self.setup, self.config
-        return FullSlamProblem(setup.sensor, setup.initial_pose, setup.initial_cov, cfg.anchor_sigma, cfg.cartesian_factor_size)
+        return FullSlamProblem(setup.sensor, setup.initial_pose, setup.initial_cov, cfg.anchor_sigma, cfg.cartesian_factor_size,
+                               cfg.cartesian_model)
 
     @property
     def sees_landmark_ids(self) -> bool:
