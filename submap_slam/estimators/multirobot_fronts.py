@@ -125,11 +125,11 @@ class LiveFrontEnd(FrontEnd):
     """A :class:`FrontEnd` over a :class:`SubmapEstimator` in this process.
 
     After every step it reads the estimator the same way — the snapshot if submaps closed, then
-    the current pose — and answers every question from what it read. Reading a front end's
-    iSAM2 estimate is not free of effects (it brings iSAM2's lazily updated solution up to date,
-    and when that happens changes the later estimates in the last bits), so the estimator is
-    never read at other times: its whole sequence of calls is the same whoever reads the
-    answers, this process or a worker's parent.
+    the current pose — and answers every question from what it read, never reading the
+    estimator at other times. So the front end's whole sequence of calls is the same whoever
+    reads the answers, this process or a worker's parent, and the two runs are equal without
+    relying on reads of an iSAM2 estimate being free of effects (iSAM2 updates its solution
+    lazily, when it is read).
 
     Attributes:
         estimator: the front end.
