@@ -289,7 +289,7 @@ def _assert_same_run(a, b) -> None:
     assert a.diagnostics == b.diagnostics
 
 
-def test_replayed_front_ends_give_the_live_run_bit_for_bit(world):
+def test_replayed_front_ends_give_the_live_run_bit_for_bit():
     """Withheld ids, detections and maps (anchoring by both, cross-robot and front-end merges):
     the estimator over front ends replayed from their messages (small chunks: snapshots and
     chunk ends interleave) is the estimator over the live front ends."""
@@ -297,9 +297,11 @@ def test_replayed_front_ends_give_the_live_run_bit_for_bit(world):
 
     from submap_slam.multirobot_runner import _run
 
+    world = simulate_multirobot(MultiRobotWorldConfig(n_steps=150), seed=1)
     config = _config("nn", detections=True, maps=True)
     live = run_multirobot(world, config)  # one BLAS thread, as below: BLAS threads change the last bits
-    assert sum(t.anchored for t in live.robots) == 3 and live.diagnostics.get("cross_robot_merges", 0) > 0
+    assert {t.anchor.how for t in live.robots} == {"start", "detections", "map"}
+    assert live.diagnostics.get("cross_robot_merges", 0) > 0 and live.diagnostics.get("front_end_merges", 0) > 0
     cfg, fronts = _replayed_fronts(world, config, chunk=7)
     with threadpool_limits(limits=1, user_api="blas"):
         replayed = _run(world, cfg, fronts, 0.0)
