@@ -321,7 +321,11 @@ class FrontEndProcesses:
             process.start()
         self.timeout = timeout
         known = config.local.association.mode == "known"
-        self.fronts = [ReplayedFrontEnd(r, self._receiver(r), known) for r in range(len(setups))]
+        try:  # each waits for its worker's start pose
+            self.fronts = [ReplayedFrontEnd(r, self._receiver(r), known) for r in range(len(setups))]
+        except BaseException as e:
+            self.__exit__(type(e), e, None)
+            raise
 
     def _receiver(self, r: int):
         def receive():
