@@ -431,7 +431,7 @@ def plot(path: Path, summary: list[dict[str, Any]], series: dict[str, Any], worl
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter, ScalarFormatter
     from scipy.stats import chi2
 
     colors = {m: f"C{i}" for i, m in enumerate(methods)}
@@ -454,12 +454,12 @@ def plot(path: Path, summary: list[dict[str, Any]], series: dict[str, Any], worl
                                    color="0.8", step="mid", label="95 % band")
                 banded = True
             ax_robot.plot(steps, robot, color=colors[method], lw=0.8,
-                          label=f"{method} ANEES (mean {row['robot_anees']:.2f}, "
+                          label=f"{method} ANEES (mean {row['robot_anees']:.3g}, "
                                 f"{100 * row['robot_inside']:.0f} % inside)")
             ax_robot.plot(steps, np.array(s["robot_median"], dtype=float), color=colors[method], lw=0.6, ls="--",
                           alpha=0.8, label=f"{method} median NEES over runs")
             ax_lm.plot(np.arange(len(s["landmark_ids"])), s["landmark_anees"], "o", ms=3, color=colors[method],
-                       label=f"{method} (ANEES {row['landmark_anees']:.2f})")
+                       label=f"{method} (ANEES {row['landmark_anees']:.3g})")
         if not banded:
             for ax in (ax_robot, ax_lm):
                 ax.text(0.5, 0.5, "no successful run", transform=ax.transAxes, ha="center")
@@ -470,8 +470,13 @@ def plot(path: Path, summary: list[dict[str, Any]], series: dict[str, Any], worl
         ax_lm.set(yscale="log", xlabel="landmark (true id order)", ylabel="landmark ANEES (χ²₂ per run)",
                   title=f"{world}: final map")
         for ax in (ax_robot, ax_lm):
-            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 3.0, 5.0)))
-            ax.yaxis.set_major_formatter(ScalarFormatter())
+            lo, hi = ax.get_ylim()
+            if hi / lo < 1e5:  # plain numbers at 1, 2, 3, 5 per decade
+                ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 3.0, 5.0)))
+                ax.yaxis.set_major_formatter(ScalarFormatter())
+            else:  # many decades (FastSLAM's collapsed spread): powers of ten
+                ax.yaxis.set_major_locator(LogLocator(numticks=10))
+                ax.yaxis.set_major_formatter(LogFormatterSciNotation())
             ax.yaxis.set_minor_formatter(NullFormatter())
             ax.grid(True, which="both", alpha=0.25)
             if banded:
