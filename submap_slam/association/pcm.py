@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from ..geometry import compose, compose_jacobians, inverse, inverse_jacobian, wrap_angle
+from ..geometry import compose, inverse, wrap_angle
 
 __all__ = ["SubmapChain", "LoopClosureHypothesis", "PairwiseConsistency"]
 
@@ -65,24 +65,38 @@ class SubmapChain:
         self._sums.append(tuple(acc + term for acc, term in zip(self._sums[-1], terms)))
         self._poses.append(nxt)
 
+    def relative_many(self, m: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`relative` for pairs ``(m[k], n[k])`` ``(K,)`` at once: poses ``(K, 3)``, covariances ``(K, 3, 3)``."""
+        m, n = np.asarray(m, dtype=np.int64), np.asarray(n, dtype=np.int64)
+        swap = m > n
+        lo, hi = np.where(swap, n, m), np.where(swap, m, n)
+        lo_l, hi_l = lo.tolist(), hi.tolist()
+        A, cv, ct, v, vt, vtt = (np.array([self._sums[k][f] for k in hi_l], dtype=float)
+                                 - np.array([self._sums[k][f] for k in lo_l], dtype=float) for f in range(6))
+        pm, pn = np.array([self._poses[k] for k in lo_l]), np.array([self._poses[k] for k in hi_l])
+        t = pn[:, :2]
+        lever = t[:, :, None] * cv[:, None, :] - np.swapaxes(ct, 1, 2)
+        tt = t[:, :, None] * t[:, None, :]
+        spread = v[:, None, None] * tt - t[:, :, None] * vt[:, None, :] - vt[:, :, None] * t[:, None, :] + vtt
+        cov = np.empty((len(m), 3, 3))
+        cov[:, :2, :2] = A + _S @ lever + np.swapaxes(lever, 1, 2) @ _S.T + _S @ spread @ _S.T
+        cov[:, :2, 2] = cov[:, 2, :2] = cv + (_S @ (v[:, None] * t - vt)[:, :, None])[:, :, 0]
+        cov[:, 2, 2] = v
+        c, s = np.cos(pm[:, 2]), np.sin(pm[:, 2])
+        rotate = np.zeros((len(m), 3, 3))
+        rotate[:, 0, 0], rotate[:, 0, 1], rotate[:, 1, 0], rotate[:, 1, 1], rotate[:, 2, 2] = c, s, -s, c, 1.0
+        pose = compose(inverse(pm), pn)
+        cov = rotate @ cov @ np.swapaxes(rotate, 1, 2)
+        if swap.any():  # the pose of base m in base n's frame: invert those
+            J = _inverse_jacobians(pose[swap])
+            cov[swap] = J @ cov[swap] @ np.swapaxes(J, 1, 2)
+            pose[swap] = inverse(pose[swap])
+        return pose, cov
+
     def relative(self, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Pose of base ``n`` in base ``m``'s frame ``(3,)`` and its covariance ``(3, 3)``, either order."""
-        if m > n:
-            pose, cov = self.relative(n, m)
-            J = inverse_jacobian(pose)
-            return inverse(pose), J @ cov @ J.T
-        pm, pn = self._poses[m], self._poses[n]
-        A, cv, ct, v, vt, vtt = (hi - lo for hi, lo in zip(self._sums[n], self._sums[m]))
-        t = pn[:2]
-        lever = np.outer(t, cv) - ct.T  # Σ (t_n − t_{s+1}) c_sᵀ
-        spread = v * np.outer(t, t) - np.outer(t, vt) - np.outer(vt, t) + vtt  # Σ v_s (t_n − t_{s+1})(…)ᵀ
-        cov = np.empty((3, 3))
-        cov[:2, :2] = A + _S @ lever + lever.T @ _S.T + _S @ spread @ _S.T
-        cov[:2, 2] = cov[2, :2] = cv + _S @ (v * t - vt)
-        cov[2, 2] = v
-        c, s = np.cos(pm[2]), np.sin(pm[2])
-        rotate = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world-aligned → base m's frame
-        return compose(inverse(pm), pn), rotate @ cov @ rotate.T
+        pose, cov = self.relative_many(np.array([m]), np.array([n]))
+        return pose[0], cov[0]
 
 
 @dataclass(frozen=True)
@@ -96,9 +110,27 @@ class LoopClosureHypothesis:
     cov: np.ndarray
 
 
-def _compose_cov(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    J_a, J_b = compose_jacobians(a, b)
-    return compose(a, b), J_a @ cov_a @ J_a.T + J_b @ cov_b @ J_b.T
+def _inverse_jacobians(a: np.ndarray) -> np.ndarray:
+    """:func:`~submap_slam.geometry.inverse_jacobian` of poses ``(K, 3)``: ``(K, 3, 3)``."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    J = np.zeros((len(a), 3, 3))
+    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = -c, -s, s * a[:, 0] - c * a[:, 1]
+    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = s, -c, c * a[:, 0] + s * a[:, 1]
+    J[:, 2, 2] = -1.0
+    return J
+
+
+def _compose_cov_many(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_compose_cov` row by row: poses ``(K, 3)``, covariances ``(K, 3, 3)``."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    K = len(a)
+    J_a = np.zeros((K, 3, 3))
+    J_a[:, 0, 0] = J_a[:, 1, 1] = J_a[:, 2, 2] = 1.0
+    J_a[:, 0, 2], J_a[:, 1, 2] = -s * b[:, 0] - c * b[:, 1], c * b[:, 0] - s * b[:, 1]
+    J_b = np.zeros((K, 3, 3))
+    J_b[:, 0, 0], J_b[:, 0, 1], J_b[:, 1, 0], J_b[:, 1, 1], J_b[:, 2, 2] = c, -s, s, c, 1.0
+    cov = J_a @ cov_a @ np.swapaxes(J_a, 1, 2) + J_b @ cov_b @ np.swapaxes(J_b, 1, 2)
+    return compose(a, b), cov
 
 
 @dataclass
@@ -125,17 +157,26 @@ class PairwiseConsistency:
     def cycle_distance(self, chain: SubmapChain, a: LoopClosureHypothesis, b: LoopClosureHypothesis) -> float:
         """Squared Mahalanobis distance of the cycle closed by ``a`` and ``b`` with the chain. The two
         chain segments are treated as independent (conservative where they overlap)."""
-        pose, cov = a.transform, a.cov
-        for step in (chain.relative(a.j, b.j), self._inverse(b), chain.relative(b.i, a.i)):
-            pose, cov = _compose_cov(pose, cov, *step)
-        error = pose.copy()
-        error[2] = wrap_angle(error[2])
-        return float(error @ np.linalg.solve(cov, error))
+        return float(self.cycle_distances(chain, a, [b])[0])
 
-    @staticmethod
-    def _inverse(h: LoopClosureHypothesis) -> tuple[np.ndarray, np.ndarray]:
-        J = inverse_jacobian(h.transform)
-        return inverse(h.transform), J @ h.cov @ J.T
+    def cycle_distances(self, chain: SubmapChain, a: LoopClosureHypothesis,
+                        others: list[LoopClosureHypothesis]) -> np.ndarray:
+        """:meth:`cycle_distance` of ``a`` with each of ``others`` ``(K,)``, in batched arrays."""
+        K = len(others)
+        if K == 0:
+            return np.zeros(0)
+        bi, bj = np.array([b.i for b in others]), np.array([b.j for b in others])
+        bt = np.array([b.transform for b in others], dtype=float)
+        bc = np.array([b.cov for b in others], dtype=float)
+        J = _inverse_jacobians(bt)
+        inv_pose, inv_cov = inverse(bt), J @ bc @ np.swapaxes(J, 1, 2)
+        pose = np.broadcast_to(np.asarray(a.transform, dtype=float), (K, 3)).copy()
+        cov = np.broadcast_to(np.asarray(a.cov, dtype=float), (K, 3, 3)).copy()
+        for step in (chain.relative_many(np.full(K, a.j), bj), (inv_pose, inv_cov), chain.relative_many(bi, np.full(K, a.i))):
+            pose, cov = _compose_cov_many(pose, cov, *step)
+        error = pose.copy()
+        error[:, 2] = wrap_angle(error[:, 2])
+        return np.einsum("ki,ki->k", error, np.linalg.solve(cov, error[:, :, None])[:, :, 0])
 
     def propose(self, chain: SubmapChain, hypothesis: LoopClosureHypothesis) -> bool:
         """Add a closure; ``True`` if it *extends* a maximum clique of mutually consistent
@@ -153,8 +194,9 @@ class PairwiseConsistency:
         recent = list(range(max(0, node - self.window), node))
         self.hypotheses.append(hypothesis)
         self.graph.add_node(node)
-        for other in recent:
-            if self.cycle_distance(chain, hypothesis, self.hypotheses[other]) <= self.gate:
+        distances = self.cycle_distances(chain, hypothesis, [self.hypotheses[other] for other in recent])
+        for other, distance in zip(recent, distances.tolist()):
+            if distance <= self.gate:
                 self.graph.add_edge(node, other)
         return _clique_number(self.graph, list(self.graph.neighbors(node))) >= _clique_number(self.graph, recent)
 
