@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import heapq
 import time
+import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,7 @@ from threadpoolctl import threadpool_limits
 from .estimators.base import EstimatorSetup, LandmarkMap
 from .estimators.multirobot import Anchor, MultiRobotConfig, MultiRobotEstimator
 from .estimators.multirobot_fronts import FrontEnd, FrontEndProcesses, own_frame_setups
+from .evaluation.health import check_health
 from .evaluation.metrics import ate, landmark_rmse
 from .geometry import compose
 from .multirobot import MultiRobotDataset
@@ -93,7 +95,9 @@ class MultiRobotResult:
         detection_edges: ``(E, 4)`` world ``[x_o, y_o, x_t, y_t]`` of the robot-to-robot factors
             (observer and target positions on their final trajectories).
         total_time: s of the whole run; ``finalize_time`` of the final solve.
-        diagnostics: counts of the estimator.
+        diagnostics: counts of the estimator, and ``health``: the divergence guard's verdict
+            (:func:`~submap_slam.evaluation.health.check_health` on the global solve's χ² and
+            the merged map), which also warns when it flags the run.
     """
 
     dataset: str
@@ -169,9 +173,14 @@ def _run(dataset: MultiRobotDataset, config: MultiRobotConfig, fronts: list[Fron
     truth_ids = np.array([votes[lb].most_common(1)[0][0] if lb in votes else UNKNOWN_ID
                           for lb in landmark_map.labels.tolist()], dtype=np.int64)
     edges = _edge_positions(est, tracks)
-    return MultiRobotResult(dataset.name, "known" if est.known else est.config.front_end.local.association.mode,
-                            tracks, landmark_map, truth_ids, edges, time.perf_counter() - t_start, finalize_time,
-                            est.diagnostics())
+    mode = "known" if est.known else est.config.front_end.local.association.mode
+    diagnostics = est.diagnostics()
+    health = check_health(diagnostics, landmark_map.labels, landmark_map.xy, landmark_map.cov, mode)
+    diagnostics["health"] = health.as_dict("multirobot", mode)
+    if health.flagged:
+        warnings.warn(f"multirobot on {dataset.name}: {diagnostics['health']['message']}", RuntimeWarning, stacklevel=3)
+    return MultiRobotResult(dataset.name, mode, tracks, landmark_map, truth_ids, edges,
+                            time.perf_counter() - t_start, finalize_time, diagnostics)
 
 
 def _events(robot: int, steps):

@@ -4,6 +4,7 @@ robot-to-robot factor (submap_slam/fusion/multirobot.py) checked by hand."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -335,3 +336,17 @@ def test_a_failing_front_end_process_is_named():
     with pytest.raises(RuntimeError, match="robot 0's front end failed"):
         with FrontEndProcesses([setup], SubmapConfig(), [[None]], hide_ids=True) as workers:
             workers.fronts[0].process(world.robots[0].steps[0])
+
+
+def test_the_divergence_guard_passes_a_consistent_run_and_flags_understated_noise(world):
+    """The global solve's χ² against its quantile (submap_slam/evaluation/health.py): the
+    simulated world at its own noise passes; the same data with every robot's landmark σ stated
+    30× too small (χ² about 900× its dof) is flagged, with a warning."""
+    config = _config("known", detections=True, maps=False)
+    fine = run_multirobot(world, config).diagnostics["health"]
+    assert not fine["flagged"] and fine["chi_square"]["chi2"] < 2.0 * fine["chi_square"]["dof"]
+    robots = [replace(d, sensor=replace(d.sensor, sigma_range=d.sensor.sigma_range / 30,
+                                        sigma_bearing=d.sensor.sigma_bearing / 30)) for d in world.robots]
+    with pytest.warns(RuntimeWarning, match="multirobot on"):
+        bad = run_multirobot(replace(world, robots=robots), config).diagnostics["health"]
+    assert bad["flagged"]
