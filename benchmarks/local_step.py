@@ -112,8 +112,16 @@ def measure_local(spec: dict[str, Any]) -> dict[str, Any]:
                              "cpu_p99_ms": 1e3 * float(np.percentile(cpu, 99)),
                              "cpu_max_ms": 1e3 * float(cpu.max()),
                              "wall_median_ms": 1e3 * float(np.median(wall)),
-                             "library": str(Path(submap_slam.__file__).parent)})
+                             "library": _library_source()})
     return {"rows": rows}
+
+
+def _library_source() -> str:
+    """Which ``submap_slam`` a child measured: this repository's, or an exported revision (no machine path)."""
+    import submap_slam
+
+    here = Path(submap_slam.__file__).resolve().parent
+    return "this repository" if here.is_relative_to(Path(__file__).resolve().parents[1]) else "an exported revision"
 
 
 def measure_e2e(spec: dict[str, Any]) -> dict[str, Any]:

@@ -146,8 +146,8 @@ def steps_for(n: int) -> int | None:
 
 
 def library_fingerprint() -> dict[str, Any]:
-    """Where ``submap_slam`` was imported from (relative to this repository when it is the
-    repository's; an exported snapshot's path as it is), a hash of its sources and, when it is a git
+    """Where ``submap_slam`` was imported from (``source``: this repository, or an exported
+    snapshot — no machine path is recorded), a hash of its sources and, when it is a git
     checkout, the commit and whether the package differs from it (read-only git queries). Every row
     carries it, so that a library edited while the benchmark runs shows up as rows with different
     hashes. ``SUBMAP_SLAM_COMMIT`` names the commit of an exported snapshot (``git archive``)."""
@@ -161,8 +161,8 @@ def library_fingerprint() -> dict[str, Any]:
         digest.update(str(f.relative_to(root)).encode())
         digest.update(f.read_bytes())
     repository = Path(__file__).resolve().parents[1]
-    path = root.relative_to(repository) if root.is_relative_to(repository) else root
-    out: dict[str, Any] = {"path": str(path), "sha256": digest.hexdigest()[:16],
+    source = "this repository" if root.is_relative_to(repository) else "an exported snapshot"
+    out: dict[str, Any] = {"source": source, "sha256": digest.hexdigest()[:16],
                            "commit": os.environ.get("SUBMAP_SLAM_COMMIT")}
     try:
         git = ["git", "-C", str(root.parent)]
@@ -649,8 +649,7 @@ def write_markdown(path: Path, table: str, detail: str, h, info, settings, notes
         "## Machine",
         "",
         cpus_line(info),
-        f"- library: `submap_slam` from `{info['library']['path']}`"
-        f"{'' if Path(info['library']['path']).is_absolute() else ' (this repository)'}, "
+        f"- library: `submap_slam` from {info['library']['source']}, "
         f"commit {info['library'].get('commit') or 'unknown'}"
         f"{' (with uncommitted changes)' if info['library'].get('dirty') else ''}, sources sha256 {info['library']['sha256']}",
         f"- {versions_text(info)}, gtsam {info.get('gtsam')}, "
