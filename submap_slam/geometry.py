@@ -27,6 +27,8 @@ __all__ = [
     "rotation",
     "compose_jacobians",
     "inverse_jacobian",
+    "compose_jacobians_many",
+    "inverse_jacobians_many",
     "align_se2",
 ]
 
@@ -109,6 +111,27 @@ def inverse_jacobian(a: np.ndarray) -> np.ndarray:
     c, s = math.cos(a[2]), math.sin(a[2])
     ux, uy = c * a[0] + s * a[1], -s * a[0] + c * a[1]  # Rᵀ t
     return np.array([[-c, -s, -uy], [s, -c, ux], [0.0, 0.0, -1.0]])
+
+
+def compose_jacobians_many(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`compose_jacobians` row by row for poses ``a``, ``b`` ``(K, 3)``: two ``(K, 3, 3)``."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    J_a = np.zeros((len(a), 3, 3))
+    J_a[:, 0, 0] = J_a[:, 1, 1] = J_a[:, 2, 2] = 1.0
+    J_a[:, 0, 2], J_a[:, 1, 2] = -s * b[:, 0] - c * b[:, 1], c * b[:, 0] - s * b[:, 1]
+    J_b = np.zeros((len(a), 3, 3))
+    J_b[:, 0, 0], J_b[:, 0, 1], J_b[:, 1, 0], J_b[:, 1, 1], J_b[:, 2, 2] = c, -s, s, c, 1.0
+    return J_a, J_b
+
+
+def inverse_jacobians_many(a: np.ndarray) -> np.ndarray:
+    """:func:`inverse_jacobian` row by row for poses ``a`` ``(K, 3)``: ``(K, 3, 3)``."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    J = np.zeros((len(a), 3, 3))
+    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = -c, -s, s * a[:, 0] - c * a[:, 1]
+    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = s, -c, c * a[:, 0] + s * a[:, 1]
+    J[:, 2, 2] = -1.0
+    return J
 
 
 def align_se2(est_xy: np.ndarray, ref_xy: np.ndarray) -> np.ndarray:

@@ -317,6 +317,19 @@ def test_compose_and_inverse_jacobians_match_finite_differences(a, b):
     np.testing.assert_allclose(geo.inverse_jacobian(a), numeric(geo.inverse, a), atol=1e-4)
 
 
+def test_batched_jacobians_equal_the_single_pose_ones():
+    rng = np.random.default_rng(5)
+    a = rng.uniform([-50, -50, -np.pi], [50, 50, np.pi], (20, 3))
+    b = rng.uniform([-50, -50, -np.pi], [50, 50, np.pi], (20, 3))
+    J_a, J_b = geo.compose_jacobians_many(a, b)
+    J_inv = geo.inverse_jacobians_many(a)
+    for k in range(len(a)):
+        single_a, single_b = geo.compose_jacobians(a[k], b[k])
+        np.testing.assert_allclose(J_a[k], single_a, atol=1e-12)
+        np.testing.assert_allclose(J_b[k], single_b, atol=1e-12)
+        np.testing.assert_allclose(J_inv[k], geo.inverse_jacobian(a[k]), atol=1e-12)
+
+
 # --------------------------------------------------------------------------- align_se2
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from ..geometry import compose, inverse, wrap_angle
+from ..geometry import compose, compose_jacobians_many, inverse, inverse_jacobians_many, wrap_angle
 
 __all__ = ["SubmapChain", "LoopClosureHypothesis", "PairwiseConsistency"]
 
@@ -88,7 +88,7 @@ class SubmapChain:
         pose = compose(inverse(pm), pn)
         cov = rotate @ cov @ np.swapaxes(rotate, 1, 2)
         if swap.any():  # the pose of base m in base n's frame: invert those
-            J = _inverse_jacobians(pose[swap])
+            J = inverse_jacobians_many(pose[swap])
             cov[swap] = J @ cov[swap] @ np.swapaxes(J, 1, 2)
             pose[swap] = inverse(pose[swap])
         return pose, cov
@@ -110,27 +110,11 @@ class LoopClosureHypothesis:
     cov: np.ndarray
 
 
-def _inverse_jacobians(a: np.ndarray) -> np.ndarray:
-    """:func:`~submap_slam.geometry.inverse_jacobian` of poses ``(K, 3)``: ``(K, 3, 3)``."""
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    J = np.zeros((len(a), 3, 3))
-    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = -c, -s, s * a[:, 0] - c * a[:, 1]
-    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = s, -c, c * a[:, 0] + s * a[:, 1]
-    J[:, 2, 2] = -1.0
-    return J
-
-
 def _compose_cov_many(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_compose_cov` row by row: poses ``(K, 3)``, covariances ``(K, 3, 3)``."""
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    K = len(a)
-    J_a = np.zeros((K, 3, 3))
-    J_a[:, 0, 0] = J_a[:, 1, 1] = J_a[:, 2, 2] = 1.0
-    J_a[:, 0, 2], J_a[:, 1, 2] = -s * b[:, 0] - c * b[:, 1], c * b[:, 0] - s * b[:, 1]
-    J_b = np.zeros((K, 3, 3))
-    J_b[:, 0, 0], J_b[:, 0, 1], J_b[:, 1, 0], J_b[:, 1, 1], J_b[:, 2, 2] = c, -s, s, c, 1.0
-    cov = J_a @ cov_a @ np.swapaxes(J_a, 1, 2) + J_b @ cov_b @ np.swapaxes(J_b, 1, 2)
-    return compose(a, b), cov
+    """``a ⊕ b`` row by row for independent poses ``(K, 3)`` with covariances ``(K, 3, 3)``: the
+    poses and their first-order covariances."""
+    J_a, J_b = compose_jacobians_many(a, b)
+    return compose(a, b), J_a @ cov_a @ np.swapaxes(J_a, 1, 2) + J_b @ cov_b @ np.swapaxes(J_b, 1, 2)
 
 
 @dataclass
@@ -168,7 +152,7 @@ class PairwiseConsistency:
         bi, bj = np.array([b.i for b in others]), np.array([b.j for b in others])
         bt = np.array([b.transform for b in others], dtype=float)
         bc = np.array([b.cov for b in others], dtype=float)
-        J = _inverse_jacobians(bt)
+        J = inverse_jacobians_many(bt)
         inv_pose, inv_cov = inverse(bt), J @ bc @ np.swapaxes(J, 1, 2)
         pose = np.broadcast_to(np.asarray(a.transform, dtype=float), (K, 3)).copy()
         cov = np.broadcast_to(np.asarray(a.cov, dtype=float), (K, 3, 3)).copy()

@@ -160,7 +160,7 @@ class LiveFrontEnd(FrontEnd):
             steps=self.steps, submaps=list(new),
             bases=np.array([est.fusion.base(i) for i in range(len(est.submaps) + 1)]).reshape(-1, 3),
             global_of={lb: int(matching.global_of[lb]) for lb in labels},
-            merged={g: c for g in set(matching.global_of.values()) if (c := int(matching.canonical(g))) != g})
+            merged=matching.merged())
         self._apply(self.snapshot)
 
     def finalize(self) -> None:

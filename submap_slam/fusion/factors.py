@@ -52,9 +52,7 @@ def submap_error(
     m = len(landmarks_w)
     J = np.zeros((3 + 2 * m, 6 + 2 * m))
     error = _submap_error(base, next_base, landmarks_w, z, J)
-    J_landmarks = np.zeros((m, 3 + 2 * m, 2))
-    for j in range(m):
-        J_landmarks[j] = J[:, 6 + 2 * j : 8 + 2 * j]
+    J_landmarks = J[:, 6:].reshape(3 + 2 * m, m, 2).transpose(1, 0, 2)
     return error, J[:, :3], J[:, 3:6], J_landmarks
 
 

@@ -80,6 +80,10 @@ class SubmapMatcher:
             g = self._merged[g]
         return g
 
+    def merged(self) -> dict[int, int]:
+        """Every merged global id → the id it was merged into, followed to the end (O(merges))."""
+        return {g: self.canonical(g) for g in self._merged}
+
     def final_labels(self, labels: np.ndarray) -> np.ndarray:
         """Run labels ``(k,)`` → canonical global ids (-1: not in a closed submap)."""
         if self.known:
