@@ -15,6 +15,7 @@ from submap_slam.association.ccda import (
     REASON_MIRROR,
     REASON_TOO_FEW,
     CCDAConfig,
+    heading_compatibility,
     match_maps,
     maximum_clique,
     mirror_votes,
@@ -352,3 +353,59 @@ def test_the_clique_search_budget_stops_with_a_clique_and_says_so():
     clique, info = maximum_clique(small, 4, 16)
     largest = max(len(c) for c in nx.find_cliques(nx.from_numpy_array(small.astype(int))))
     assert info["clique_exact"] is True and len(clique) == largest
+
+
+def grid_scene(rng, T, sigma=0.05):
+    """A 4 × 3 grid of landmarks 3 m apart (symmetric under a half turn about its centre), seen
+    in map A's frame and, shuffled, in a frame at ``T``. Returns ``pa, ca, pb, cb, true_pairs,
+    turned_pairs`` (``turned``: each landmark paired with its image under the half turn)."""
+    gx, gy = np.meshgrid(np.arange(4) * 3.0, np.arange(3) * 3.0)
+    truth = np.column_stack([gx.ravel(), gy.ravel()])
+    n = len(truth)
+    turned_index = [int(np.argmin(np.hypot(*(truth - (truth.mean(axis=0) * 2 - p)).T))) for p in truth]
+    covs = np.tile(np.eye(2) * sigma**2, (n, 1, 1))
+    pa = noisy(rng, truth, covs)
+    perm = rng.permutation(n)  # row perm[i] of B is landmark i
+    pb = np.empty_like(truth)
+    pb[perm] = noisy(rng, transform_points(inverse(T), truth), covs)
+    true_pairs = np.stack([np.arange(n), perm], axis=1)
+    turned_pairs = np.stack([np.arange(n), perm[turned_index]], axis=1)
+    return pa, covs, pb, covs.copy(), true_pairs, turned_pairs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_heading_test_cuts_a_half_turned_grid_and_keeps_the_true_one(seed):
+    rng = np.random.default_rng(70 + seed)
+    T = np.array([5.0, -3.0, 0.7])
+    pa, ca, pb, cb, true_pairs, turned_pairs = grid_scene(rng, T)
+    loose = np.diag([20.0**2, 20.0**2, np.radians(5.0) ** 2])  # positions barely constrained
+    prior = T + np.array([4.0, -6.0, np.radians(5.0)])  # 1σ in heading
+    # the distance test alone cannot tell the half-turned pairing from the true one ...
+    for pairs in (true_pairs, turned_pairs):
+        n = len(pairs)
+        assert pairwise_compatibility(pa, ca, pb, cb, pairs, 0.99).sum() >= 0.95 * n * (n - 1)
+    # ... the heading test cuts every edge of the turned one and none of the true one (a
+    # pairing with itself, the diagonal, is left to the distance test)
+    args = (float(prior[2]), float(loose[2, 2]), 1 - 1e-6)
+    n = len(true_pairs)
+    assert heading_compatibility(pa, ca, pb, cb, turned_pairs, *args).sum() == n
+    assert heading_compatibility(pa, ca, pb, cb, true_pairs, *args).sum() == n * n
+    match, diag = match_maps(pa, ca, pb, cb, CCDAConfig(), prior=prior, prior_cov=loose)
+    assert np.array_equal(match.pairs, true_pairs)
+    assert abs(wrap_angle(float(match.transform[2] - T[2]))) < np.radians(1.0)
+
+
+def test_heading_test_cuts_true_edges_at_its_stated_rate():
+    """Over Monte Carlo scenes with the prior's heading drawn from its own distribution, the share
+    of true edges cut at confidence 0.9 is close to 10 %: the direction variances are right."""
+    rng = np.random.default_rng(90)
+    heading_var = np.radians(2.0) ** 2
+    cut, total = 0, 0
+    for _ in range(200):  # the prior's error is common to a scene's edges: many scenes
+        pa, ca, pb, cb, T, true_pairs = make_scene(rng, n=10, extent=20.0)
+        heading = float(T[2] + rng.normal(0.0, np.sqrt(heading_var)))
+        adj = heading_compatibility(pa, ca, pb, cb, true_pairs, heading, heading_var, 0.9)
+        off_diagonal = ~np.eye(len(true_pairs), dtype=bool)
+        cut += int((~adj & off_diagonal).sum())
+        total += int(off_diagonal.sum())
+    assert 0.08 < cut / total < 0.12

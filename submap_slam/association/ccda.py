@@ -68,6 +68,7 @@ __all__ = [
     "unary_candidates",
     "neighbourhood_scores",
     "pairwise_compatibility",
+    "heading_compatibility",
     "maximum_clique",
     "mirror_votes",
     "fit_se2",
@@ -100,6 +101,17 @@ class CCDAConfig(BaseModel):
             prior covariance, more with the usual over-confident one), and the clique that is
             left is then a chance one. A looser gate costs only a few more nodes; the pairwise
             tests do not depend on the prior.
+        heading_confidence: χ²₁ confidence of the pairwise heading test with a prior (``None``:
+            no test). Two pairings ``(a1, b1)``, ``(a2, b2)`` of one hypothesis see the segment
+            ``a1 → a2`` of map A and ``b1 → b2`` of map B turned by the relative heading, so the
+            difference of the two segments' directions must agree with the prior's heading:
+            ``wrap(φ_A − φ_B − θ)² ≤ χ²₁·(σ_θ² + σ_φA² + σ_φB²)``, ``σ_φ² = wᵀ(Σ_1 + Σ_2)w / d²``
+            (``w`` the unit normal of a segment of length ``d``). The distance test alone
+            admits a clique turned far from the prior (a grid, a row of beacons seen from the
+            other side) that can outnumber the true one; this test keeps it out of the graph.
+            Its confidence is that of the loop closure's prior-agreement test
+            (``LoopClosureConfig.prior_agreement_confidence``): a clique this test cuts
+            would be rejected there.
         min_clique: minimum number of pairings to accept a hypothesis, for the maximum clique
             and for the final pairing after joint-compatibility drops. With a prior (or
             attributes) the nodes are few and 4 suffices; without, see the next two fields.
@@ -148,6 +160,7 @@ class CCDAConfig(BaseModel):
 
     confidence: float = Field(0.99, gt=0.0, lt=1.0)
     prior_confidence: float = Field(0.9999, gt=0.0, lt=1.0)
+    heading_confidence: float | None = Field(1 - 1e-6, gt=0.0, lt=1.0)
     min_clique: int = Field(4, ge=2)
     min_clique_no_prior: int | None = Field(8, ge=2)
     max_false_alarms: float | None = Field(0.01, gt=0.0)
@@ -378,6 +391,55 @@ def pairwise_compatibility(
         bound = vA[ra]
         bound += vB[rb]
         np.less_equal(diff, bound, out=adj[lo:hi])
+    return adj
+
+
+def _direction_tables(points: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, N)`` directions (rad) of the segments ``i → j`` and their linearised variances
+    ``wᵀ(Σ_i + Σ_j)w / d²`` (``w`` the unit normal; ``inf`` where the segment has no length)."""
+    delta = points[None, :, :] - points[:, None, :]
+    direction = np.arctan2(delta[..., 1], delta[..., 0])
+    d2 = delta[..., 0] ** 2 + delta[..., 1] ** 2
+    normal = np.stack([-delta[..., 1], delta[..., 0]], axis=-1)  # length d
+    S = covs[None, :, :, :] + covs[:, None, :, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = np.einsum("ijk,ijkl,ijl->ij", normal, S, normal) / (d2 * d2)
+    var[d2 == 0.0] = np.inf
+    return direction, var
+
+
+def heading_compatibility(
+    points_a: np.ndarray,
+    covs_a: np.ndarray,
+    points_b: np.ndarray,
+    covs_b: np.ndarray,
+    nodes: np.ndarray,
+    heading: float,
+    heading_var: float,
+    confidence: float,
+) -> np.ndarray:
+    """``(n, n)`` boolean: pairs of pairings whose segments agree with a prior heading.
+
+    ``i — j`` iff ``wrap(φ_A(a_i → a_j) − φ_B(b_i → b_j) − heading)² ≤ χ²₁(confidence)·(heading_var
+    + σ_φA² + σ_φB²)`` (see ``CCDAConfig.heading_confidence``); ``heading`` (rad) is the prior's
+    rotation of B's frame in A's frame and ``heading_var`` (rad²) its variance. Entries with
+    ``a_i = a_j`` or ``b_i = b_j`` pass (the distance test excludes them). Same blocked gathers as
+    :func:`pairwise_compatibility`.
+    """
+    ia, ib = nodes[:, 0], nodes[:, 1]
+    n = len(nodes)
+    gate = chi2_gate(confidence, 1)
+    phi_a, var_a = _direction_tables(points_a, covs_a)
+    phi_b, var_b = _direction_tables(points_b, covs_b)
+    phi_a, var_a, phi_b, var_b = phi_a[:, ia], var_a[:, ia], phi_b[:, ib], var_b[:, ib]  # (N, n)
+    adj = np.empty((n, n), dtype=bool)
+    step = _rows_per_chunk(n)
+    for lo in range(0, n, step):
+        hi = min(n, lo + step)
+        ra, rb = ia[lo:hi], ib[lo:hi]
+        error = wrap_angle(phi_a[ra] - phi_b[rb] - heading)
+        with np.errstate(invalid="ignore"):  # inf variance: a point pair of no length passes
+            np.less_equal(error * error, gate * (heading_var + var_a[ra] + var_b[rb]), out=adj[lo:hi])
     return adj
 
 
@@ -858,6 +920,8 @@ def match_maps(
 
     t = time.perf_counter()
     adj = pairwise_compatibility(pa, ca, pb, cb, nodes, config.confidence)
+    if prior is not None and config.heading_confidence is not None:
+        adj &= heading_compatibility(pa, ca, pb, cb, nodes, float(prior[2]), float(prior_cov[2, 2]), config.heading_confidence)
     diag["edges"] = int(adj.sum()) // 2
     timings["edges"] = time.perf_counter() - t
 
