@@ -10,6 +10,8 @@ Storage grows by doubling, so augmenting is amortised O(n) and never copies the 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -25,7 +27,31 @@ ROBOT_DIM = 3
 _UPDATE_BLOCK = 256  # rows of P per block of the covariance update
 _DENSE_H_MAX = 256  # state size up to which the update builds H densely (benchmarks/local_step.py)
 _PAIR = np.arange(2)
-_ROBOT_IDX = np.arange(ROBOT_DIM)
+
+
+def _state_indices(capacity: int) -> np.ndarray:
+    """``(capacity, 5)`` state indices ``[0, 1, 2, 3 + 2s, 4 + 2s]`` of the robot and slot ``s``'s landmark."""
+    idx = np.empty((capacity, 5), dtype=np.int64)
+    idx[:, :ROBOT_DIM] = np.arange(ROBOT_DIM)
+    idx[:, ROBOT_DIM:] = ROBOT_DIM + 2 * np.arange(capacity)[:, None] + _PAIR
+    return idx
+
+
+@lru_cache(maxsize=64)
+def _scatter_offsets(m: int, d: int) -> np.ndarray:
+    """``(m, 4)`` flat offsets, in a ``(2m, d)`` array, of observation ``i``'s landmark block
+    (rows ``2i, 2i+1``, columns ``c, c+1``) from its first column ``c``: ``2di + (0, 1, d, d+1)``."""
+    offsets = (2 * d * np.arange(m))[:, None] + np.array([0, 1, d, d + 1])
+    offsets.flags.writeable = False
+    return offsets
+
+
+@lru_cache(maxsize=64)
+def _noise_blocks(sensor: ObservationModel, m: int) -> np.ndarray:
+    """``(2m, 2m)`` block-diagonal ``diag(R, …, R)`` of ``m`` measurements of ``sensor`` (read-only)."""
+    blocks = np.kron(np.eye(m), sensor.R)
+    blocks.flags.writeable = False
+    return blocks
 
 
 class EKFSlam:
@@ -48,6 +74,8 @@ class EKFSlam:
         self._x[:3] = pose
         self._P[:3, :3] = cov
         self._labels = np.zeros(capacity, dtype=np.int64)
+        self._idx = _state_indices(capacity)  # (capacity, 5): robot and landmark indices of each slot
+        self._cols = self._idx[:, ROBOT_DIM:].copy()  # (capacity, 2): the landmark's
         self.num_landmarks = 0
         self._slot_of_label: dict[int, int] = {}
 
@@ -83,6 +111,11 @@ class EKFSlam:
     def slot_of(self, label: int) -> int | None:
         return self._slot_of_label.get(int(label))
 
+    @property
+    def slot_of_label(self) -> Mapping[int, int]:
+        """Label → slot of every landmark: the filter's own dict, kept current by it (read it, do not change it)."""
+        return self._slot_of_label
+
     def slots_of(self, labels: np.ndarray) -> np.ndarray:
         """``(k,)`` slot of each of ``labels (k,)``, ``-1`` where no landmark has that label."""
         get = self._slot_of_label.get
@@ -111,9 +144,8 @@ class EKFSlam:
         ``P_rr ← G P_rr Gᵀ + V Q Vᵀ``, ``P_rm ← G P_rm``.
         """
         d = self.dim
-        x_r = self._x[:3]
-        G, V = motion.jacobians(x_r, u, dt)
-        self._x[:3] = motion.predict(x_r, u, dt)
+        pose, G, V = motion.propagate(self._x[:3], u, dt)
+        self._x[:3] = pose
         P = self._P
         rows = G @ P[:3, :d]  # (3, d): G P_rr and G P_rm
         P_rr = rows[:, :3] @ G.T + V @ Q @ V.T
@@ -129,68 +161,93 @@ class EKFSlam:
         Returns ``(z_hat (m, 2), S (m, 2, 2), H_pose (m, 2, 3), H_landmark (m, 2, 2))`` where
         ``S = H P₅ Hᵀ + R`` with ``P₅`` the 5×5 block of ``P`` at the robot and the landmark.
         """
-        slots = np.asarray(slots, dtype=np.int64)
-        idx = np.empty((len(slots), 5), dtype=np.int64)
-        idx[:, :3] = _ROBOT_IDX
-        idx[:, 3:] = (ROBOT_DIM + 2 * slots)[:, None] + _PAIR
-        z_hat, H = sensor.linearise(self._x[:3], self._x[idx[:, 3:]])
-        P5 = self._P[idx[:, :, None], idx[:, None, :]]  # (m, 5, 5)
-        S = H @ P5 @ np.swapaxes(H, 1, 2) + sensor.R
+        z_hat, H, S = self.linearised(sensor, slots)
         return z_hat, S, H[:, :, :3], H[:, :, 3:]
 
-    def update(self, sensor: ObservationModel, slots: np.ndarray, z: np.ndarray) -> float:
+    def linearised(self, sensor: ObservationModel, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`predicted_observations` with the Jacobian in one piece: ``(z_hat (m, 2),
+        H = [H_pose | H_landmark] (m, 2, 5), S (m, 2, 2))``."""
+        idx = self._idx[slots]  # (m, 5)
+        z_hat, H = sensor.linearise(self._x[:3], self._x[idx[:, ROBOT_DIM:]])
+        P5 = self._P[idx[:, :, None], idx[:, None, :]]  # (m, 5, 5)
+        S = H @ P5 @ np.swapaxes(H, 1, 2) + sensor.R
+        return z_hat, H, S
+
+    def update(
+        self,
+        sensor: ObservationModel,
+        slots: np.ndarray,
+        z: np.ndarray,
+        linearisation: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> float:
         """One batched EKF update with measurements ``z (m, 2)`` of landmarks ``slots (m,)``.
+
+        ``linearisation``: the innovations ``ν (m, 2)`` and Jacobians ``H (m, 2, 5)`` of these
+        pairs at the current state (as :meth:`linearised` and the sensor's ``residual`` give them,
+        e.g. computed by the association), so that the sensor model is not evaluated twice;
+        ``None``: computed here (``sensor.innovation``).
 
         H has non-zeros only at the robot and at each observation's landmark: below
         ``_DENSE_H_MAX`` state entries (local submaps) it is scattered into a dense ``(2m, d)``
         array and ``P Hᵀ`` is one matrix product (fewest array operations); above, ``P Hᵀ`` is
         gathered from the robot columns and the observed landmarks' columns only (O(d·m)).
-        The gain comes from a Cholesky factor of S (its lower triangle); ``P ← P − (PHᵀ L⁻ᵀ)(PHᵀ L⁻ᵀ)ᵀ``,
-        the symmetric form, keeps P symmetric (to rounding) and positive semi-definite.
-        Returns the normalised innovation squared ``νᵀ S⁻¹ ν`` (χ² with 2m dof).
+        The gain comes from a Cholesky factor ``L`` of S (its lower triangle): with
+        ``A = L⁻¹ H P`` and ``w = L⁻¹ ν``, ``x ← x + Aᵀw`` and ``P ← P − AᵀA`` (the symmetric
+        form keeps P symmetric and positive semi-definite). Returns the normalised innovation
+        squared ``νᵀ S⁻¹ ν = wᵀw`` (χ² with 2m dof).
 
         Raises:
             numpy.linalg.LinAlgError: S is not positive definite or the innovation is not
                 finite; the state is then unchanged.
         """
-        slots = np.asarray(slots, dtype=np.int64)
         m = len(slots)
         if m == 0:
             return 0.0
         d = self.dim
+        cols = self._cols[slots]  # (m, 2) state indices of the landmarks
+        nu, H5 = sensor.innovation(self._x[:3], z, self._x[cols]) if linearisation is None else linearisation
+        if d > _DENSE_H_MAX:
+            return self._update_gathered(sensor, cols, nu, H5)
         P = self._P[:d, :d]
-        cols = (ROBOT_DIM + 2 * slots)[:, None] + _PAIR  # (m, 2) state indices
-        z_hat, H5 = sensor.linearise(self._x[:3], self._x[cols])
-        nu = sensor.residual(z, z_hat).reshape(-1)
-        if d <= _DENSE_H_MAX:
-            H = np.zeros((2 * m, d))
-            H.reshape(m, 2, d)[:, :, :3] = H5[:, :, :3]
-            # the landmark block of observation i: rows 2i, 2i+1, columns 3+2·slot, +1
-            H.reshape(-1)[(2 * d * np.arange(m) + cols[:, 0])[:, None] + (0, 1, d, d + 1)] = H5[:, :, 3:].reshape(m, 4)
-            PHt = P @ H.T  # (d, 2m)
-            S = H @ PHt
-        else:
-            H_p, H_l = H5[:, :, :3].reshape(2 * m, 3), H5[:, :, 3:]
-            PHt = P[:, :3] @ H_p.T + np.einsum("dmj,mkj->dmk", P[:, cols], H_l).reshape(d, 2 * m)
-            S = H_p @ PHt[:3] + np.einsum("mkj,mjn->mkn", H_l, PHt[cols]).reshape(2 * m, 2 * m)
-        # + R on the 2×2 diagonal blocks (flat indices); only the lower triangle of S is read below
-        S.reshape(-1)[(2 * m + 1) * 2 * np.arange(m)[:, None] + (0, 1, 2 * m, 2 * m + 1)] += sensor.R.reshape(-1)
-        L, info = _potrf(S, lower=1, clean=1, overwrite_a=1)
-        if info != 0:
-            raise np.linalg.LinAlgError("innovation covariance S is not positive definite")
-        # L⁻¹ explicitly (LAPACK trtri) then products: at 2m ≈ 24 rows the triangular solve
-        # (trtrs/trsm) of this BLAS takes ~10× longer than trtri plus one gemm.
-        L_inv, info = _trtri(L, lower=1, overwrite_c=1)
-        A = L_inv @ PHt.T  # (2m, d) = L⁻¹ H P
-        w = L_inv @ nu
+        H = np.zeros((2 * m, d))
+        H[:, :3] = H5[:, :, :3].reshape(2 * m, 3)
+        H.reshape(-1)[cols[:, :1] + _scatter_offsets(m, d)] = H5[:, :, 3:].reshape(m, 4)
+        B = np.empty((d + 1, 2 * m))  # [P Hᵀ; νᵀ]: one product below gives both A and w
+        np.matmul(P, H.T, out=B[:d])
+        B[d] = nu.reshape(-1)
+        S = H @ B[:d]
+        S += _noise_blocks(sensor, m)
+        # [A | w] = L⁻¹ [H P | ν] and then [A | w]ᵀ[A | w] = [[AᵀA, Aᵀw], [wᵀA, wᵀw]]: the
+        # covariance update, the mean update and the NIS from one product
+        Aw = _whitened(S, B)
+        M = Aw.T @ Aw  # (d + 1, d + 1)
+        nis = float(M[d, d])
+        if not math.isfinite(nis):
+            raise np.linalg.LinAlgError("EKF update: non-finite innovation")
+        self._x[:d] += M[:d, d]
+        self._x[2] = wrap_angle(self._x[2])
+        P -= M[:d, :d]
+        return nis
+
+    def _update_gathered(self, sensor: ObservationModel, cols: np.ndarray, nu: np.ndarray, H5: np.ndarray) -> float:
+        """:meth:`update` above ``_DENSE_H_MAX``, given the landmarks' state indices ``cols (m, 2)``,
+        innovations ``nu (m, 2)`` and Jacobians ``H5 (m, 2, 5)``: ``P Hᵀ`` from the robot columns and
+        the observed landmarks' columns only (O(d·m)) and ``P −= AᵀA`` by row blocks."""
+        m, d = len(cols), self.dim
+        P = self._P[:d, :d]
+        H_p, H_l = H5[:, :, :3].reshape(2 * m, 3), H5[:, :, 3:]
+        B = np.empty((d + 1, 2 * m))
+        B[:d] = P[:, :3] @ H_p.T + np.einsum("dmj,mkj->dmk", P[:, cols], H_l).reshape(d, 2 * m)
+        B[d] = nu.reshape(-1)
+        S = H_p @ B[:3, :] + np.einsum("mkj,mjn->mkn", H_l, B[cols]).reshape(2 * m, 2 * m)
+        S += _noise_blocks(sensor, m)
+        Aw = _whitened(S, B)
+        A, w = Aw[:, :d], Aw[:, d]
         nis = float(w @ w)
-        if info != 0 or not math.isfinite(nis):
-            raise np.linalg.LinAlgError("EKF update: singular Cholesky factor or non-finite innovation")
+        if not math.isfinite(nis):
+            raise np.linalg.LinAlgError("EKF update: non-finite innovation")
         self._x[:d] += A.T @ w
         self._x[2] = wrap_angle(self._x[2])
-        if d <= _UPDATE_BLOCK:
-            P -= A.T @ A
-            return nis
         # P -= AᵀA by row blocks: numpy would compute AᵀA with syrk and then mirror it in a slow
         # strided loop, plus allocate a d×d temporary; block-wise gemm is 2–2.5× faster at
         # d = 2000–4000 and needs only a 256×d temporary. Symmetric to rounding (≈1e-16).
@@ -208,27 +265,25 @@ class EKFSlam:
         k = len(z)
         if k == 0:
             return np.zeros(0, dtype=np.int64)
-        self._reserve(self.num_landmarks + k)
+        n = self.num_landmarks
+        self._reserve(n + k)
         d = self.dim
-        pose = self._x[:3]
-        G_p, G_z = sensor.inverse_jacobians(pose, z)
+        xy, G_p, G_z = sensor.initialise(self._x[:3], z)
         A = G_p.reshape(2 * k, 3)
         new = slice(d, d + 2 * k)
         P = self._P
-        self._x[new] = sensor.inverse(pose, z).reshape(-1)
-        P[new, :d] = A @ P[:3, :d]
-        P[:d, new] = P[new, :d].T
-        block = A @ P[:3, :3] @ A.T
-        noise = G_z @ sensor.R @ np.swapaxes(G_z, 1, 2)  # (k, 2, 2)
-        idx = np.arange(2 * k).reshape(k, 2)
-        block[idx[:, :, None], idx[:, None, :]] += noise
+        self._x[new] = xy.reshape(-1)
+        rows = A @ P[:3, :d]  # (2k, d): G_p P_r·
+        P[new, :d] = rows
+        P[:d, new] = rows.T
+        block = rows[:, :3] @ A.T
+        diagonal = block.reshape(k, 2, k, 2)[_arange(k), :, _arange(k), :]  # (k, 2, 2): a copy
+        block.reshape(k, 2, k, 2)[_arange(k), :, _arange(k), :] = diagonal + G_z @ sensor.R @ np.swapaxes(G_z, 1, 2)
         P[new, new] = 0.5 * (block + block.T)
-        slots = np.arange(self.num_landmarks, self.num_landmarks + k)
-        self._labels[slots] = labels
-        for slot, label in zip(slots.tolist(), np.asarray(labels).tolist()):
-            self._slot_of_label[label] = slot
-        self.num_landmarks += k
-        return slots
+        self._labels[n : n + k] = labels
+        self._slot_of_label.update(zip(np.asarray(labels).tolist(), range(n, n + k)))
+        self.num_landmarks = n + k
+        return np.arange(n, n + k)
 
     def merge(self, keep: int, drop: int) -> float:
         """Landmarks in slots ``keep`` and ``drop`` are one object: condition on ``l_keep − l_drop = 0``
@@ -269,9 +324,11 @@ class EKFSlam:
         labels = self.labels[keep_lm].copy()
         self.num_landmarks = len(labels)
         self._labels[: self.num_landmarks] = labels
-        self._slot_of_label = {label: slot for slot, label in enumerate(labels.tolist())}
+        self._slot_of_label.clear()
+        self._slot_of_label.update((label, slot) for slot, label in enumerate(labels.tolist()))
 
     def _reserve(self, num_landmarks: int) -> None:
+        """Grow the storage (doubling) so that it holds ``num_landmarks`` landmarks."""
         capacity = len(self._labels)
         if num_landmarks <= capacity:
             return
@@ -284,4 +341,33 @@ class EKFSlam:
         P[:d, :d] = self._P[:d, :d]
         labels = np.zeros(new_capacity, dtype=np.int64)
         labels[: self.num_landmarks] = self.labels
-        self._x, self._P, self._labels = x, P, labels
+        self._x, self._P, self._labels, self._idx = x, P, labels, _state_indices(new_capacity)
+        self._cols = self._idx[:, ROBOT_DIM:].copy()
+
+
+@lru_cache(maxsize=64)
+def _arange(k: int) -> np.ndarray:
+    """``np.arange(k)``, cached (read-only)."""
+    a = np.arange(k)
+    a.flags.writeable = False
+    return a
+
+
+def _whitened(S: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``L⁻¹ Bᵀ`` for the Cholesky factor ``L`` of the lower triangle of ``S (n, n)`` (overwritten)
+    and ``B (·, n)``.
+
+    ``L⁻¹`` explicitly (LAPACK ``trtri``) and one product: at n ≈ 24 rows the triangular solve
+    (``trtrs``/``trsm``) of this BLAS takes ~10× longer than ``trtri`` plus one gemm.
+
+    Raises:
+        numpy.linalg.LinAlgError: ``S`` is not positive definite (or not finite).
+    """
+    L, info = _potrf(S, lower=1, clean=1, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("innovation covariance S is not positive definite")
+    L_inv, info = _trtri(L, lower=1, overwrite_c=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("EKF update: singular Cholesky factor")
+    return L_inv @ B.T
+

@@ -33,6 +33,9 @@ __all__ = [
 ]
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles (radians) to ``[-π, π)``; keeps scalars scalar."""
     if isinstance(angle, (float, int)):  # fast path: filters wrap one heading per step
@@ -40,10 +43,13 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
         wrapped = wrapped + 2.0 * math.pi if wrapped < 0.0 else wrapped
         wrapped -= math.pi
         return -math.pi if wrapped >= math.pi else wrapped
-    wrapped = np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    wrapped = np.mod(np.add(angle, math.pi, dtype=float), _TWO_PI)  # a new array: changed in place below
+    wrapped -= math.pi
+    if wrapped.ndim == 0:
+        return -math.pi if wrapped >= math.pi else float(wrapped)
     # np.mod of a rounding error below zero returns exactly 2π, which would give +π
-    wrapped = np.where(wrapped >= np.pi, -np.pi, wrapped)
-    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+    wrapped[wrapped >= math.pi] = -math.pi
+    return wrapped
 
 
 def rotation(theta: float) -> np.ndarray:

@@ -44,6 +44,12 @@ def _require_nonnegative(owner: str, **values: float) -> None:
             raise ValueError(f"{owner}.{name} must be a non-negative finite number, got {value!r}")
 
 
+_EYE2 = np.eye(2)
+_EYE2.flags.writeable = False
+_BEARING_HEADING = np.array([0.0, -1.0])  # ∂[r, β]/∂θ of a range-bearing measurement
+_BEARING_HEADING.flags.writeable = False
+
+
 def _read_only(a: np.ndarray) -> np.ndarray:
     a.flags.writeable = False
     return a
@@ -62,6 +68,11 @@ class MotionModel:
     def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(G (3, 3), V (3, q))`` at the linearisation point."""
         raise NotImplementedError
+
+    def propagate(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(next pose (3,), G (3, 3), V (3, q))``: :meth:`predict` and :meth:`jacobians` in one
+        call (models override it to share the arithmetic: a filter step calls both)."""
+        return self.predict(pose, u, dt), *self.jacobians(pose, u, dt)
 
     def noise_cov(self, u: np.ndarray, dt: float) -> np.ndarray:
         """``Q (q, q)``: covariance of the control noise for one step."""
@@ -132,8 +143,26 @@ class UnicycleModel(MotionModel):
         V = np.array([[dt * s * cc, dt * dx_da], [dt * s * sc, dt * dy_da], [0.0, dt]])
         return G, V
 
+    def propagate(self, pose, u, dt):
+        x, y, theta = np.asarray(pose, dtype=float).tolist()[:3]  # Python floats: cheaper scalar arithmetic
+        d, a = float(u[0]) * dt, float(u[1]) * dt
+        s, ds = _sinc_half(a)
+        c = theta + 0.5 * a
+        cc, sc = math.cos(c), math.sin(c)
+        pose_next = np.array([x + d * s * cc, y + d * s * sc, wrap_angle(theta + a)])
+        G = np.array([[1.0, 0.0, -d * s * sc], [0.0, 1.0, d * s * cc], [0.0, 0.0, 1.0]])
+        dx_da = d * (-0.5 * sc * s + cc * ds)
+        dy_da = d * (0.5 * cc * s + sc * ds)
+        V = np.array([[dt * s * cc, dt * dx_da], [dt * s * sc, dt * dy_da], [0.0, dt]])
+        return pose_next, G, V
+
     def noise_cov(self, u, dt):
-        return np.diag([self.sigma_v**2, self.sigma_omega**2])
+        """``diag(sigma_v², sigma_omega²)``, the same at every step (computed once, read-only)."""
+        return self._Q
+
+    @cached_property
+    def _Q(self) -> np.ndarray:
+        return _read_only(np.diag([self.sigma_v**2, self.sigma_omega**2]))
 
 
 @dataclass(frozen=True)
@@ -170,8 +199,22 @@ class TurnThenMoveModel(MotionModel):
         V = np.array([[dt * cc, -d * dt * sc], [dt * sc, d * dt * cc], [0.0, dt]])
         return G, V
 
+    def propagate(self, pose, u, dt):
+        x, y, theta = np.asarray(pose, dtype=float).tolist()[:3]  # Python floats: cheaper scalar arithmetic
+        d, c = float(u[0]) * dt, theta + float(u[1]) * dt
+        cc, sc = math.cos(c), math.sin(c)
+        pose_next = np.array([x + d * cc, y + d * sc, wrap_angle(c)])
+        G = np.array([[1.0, 0.0, -d * sc], [0.0, 1.0, d * cc], [0.0, 0.0, 1.0]])
+        V = np.array([[dt * cc, -d * dt * sc], [dt * sc, d * dt * cc], [0.0, dt]])
+        return pose_next, G, V
+
     def noise_cov(self, u, dt):
-        return np.diag([self.sigma_v**2, self.sigma_omega**2])
+        """``diag(sigma_v², sigma_omega²)``, the same at every step (computed once, read-only)."""
+        return self._Q
+
+    @cached_property
+    def _Q(self) -> np.ndarray:
+        return _read_only(np.diag([self.sigma_v**2, self.sigma_omega**2]))
 
 
 @dataclass(frozen=True)
@@ -224,7 +267,12 @@ class CarModel(MotionModel):
         return G, V
 
     def noise_cov(self, u, dt):
-        return np.diag([self.sigma_v**2, self.sigma_steer**2])
+        """``diag(sigma_v², sigma_steer²)``, the same at every step (computed once, read-only)."""
+        return self._Q
+
+    @cached_property
+    def _Q(self) -> np.ndarray:
+        return _read_only(np.diag([self.sigma_v**2, self.sigma_steer**2]))
 
 
 @dataclass(frozen=True)
@@ -313,7 +361,12 @@ class AckermannLaserModel(MotionModel):
         return G, V
 
     def noise_cov(self, u, dt):
-        return np.diag([self.sigma_v**2, self.sigma_steer**2])
+        """``diag(sigma_v², sigma_steer²)``, the same at every step (computed once, read-only)."""
+        return self._Q
+
+    @cached_property
+    def _Q(self) -> np.ndarray:
+        return _read_only(np.diag([self.sigma_v**2, self.sigma_steer**2]))
 
 
 @dataclass(frozen=True)
@@ -346,6 +399,29 @@ class OdometryModel(MotionModel):
 
     def noise_cov(self, u, dt):
         return np.asarray(self.default_cov, dtype=float)
+
+
+def _range_bearing_jacobian(dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``H = [H_pose | H_landmark]`` ``(M, 2, 5)`` of ``[r, β]`` at offsets ``(dx, dy) = l − p``
+    ``(M,)`` each (world-frame axes, m); writes the ranges ``√(dx² + dy²)`` into ``r (M,)``.
+
+    ``H_landmark = [[dx/r, dy/r], [−dy/q, dx/q]]`` with ``q = dx² + dy²``,
+    ``H_pose = [−H_landmark | (0, −1)ᵀ]``. Computed row by row of a ``(10, M)`` array (contiguous
+    length-M operations are the cheap ones) whose transpose, reshaped, is returned (a view).
+    """
+    q = dx * dx + dy * dy
+    np.sqrt(q, out=r)
+    rows = np.empty((10, len(q)))  # H[:, 0, :] in rows 0-4, H[:, 1, :] in rows 5-9
+    np.divide(dx, r, out=rows[3])
+    np.divide(dy, r, out=rows[4])
+    np.divide(dy, q, out=rows[8])
+    np.negative(rows[8], out=rows[8])
+    np.divide(dx, q, out=rows[9])
+    np.negative(rows[3:5], out=rows[0:2])
+    np.negative(rows[8:10], out=rows[5:7])
+    rows[2] = 0.0
+    rows[7] = -1.0
+    return rows.T.reshape(-1, 2, 5)
 
 
 @dataclass(frozen=True)
@@ -431,23 +507,30 @@ class RangeBearingSensor:
     @staticmethod
     def linearise(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(z_hat (M, 2), H (M, 2, 5))``: :meth:`observe` and :meth:`jacobians` in one pass,
-        ``H = [H_pose | H_landmark]`` (the same arithmetic; fewer array operations per filter step)."""
-        d = np.asarray(landmarks, dtype=float).reshape(-1, 2) - pose[:2]
-        dx, dy = d[:, 0], d[:, 1]
-        q = dx * dx + dy * dy
-        r = np.sqrt(q)
-        z_hat = np.empty((len(d), 2))
-        z_hat[:, 0] = np.hypot(dx, dy)
-        z_hat[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[2])
-        H = np.empty((len(d), 2, 5))
-        H[:, 0, 3] = dx / r
-        H[:, 0, 4] = dy / r
-        H[:, 1, 3] = -dy / q
-        H[:, 1, 4] = dx / q
-        H[:, :, :2] = -H[:, :, 3:]
-        H[:, 0, 2] = 0.0
-        H[:, 1, 2] = -1.0
+        ``H = [H_pose | H_landmark]`` (the same formulas; fewer array operations per filter step)."""
+        landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+        dx, dy = landmarks[:, 0] - pose[0], landmarks[:, 1] - pose[1]
+        z_hat = np.empty((len(dx), 2))
+        H = _range_bearing_jacobian(dx, dy, z_hat[:, 0])
+        bearing = np.arctan2(dy, dx)
+        bearing -= pose[2]
+        z_hat[:, 1] = wrap_angle(bearing)
         return z_hat, H
+
+    @staticmethod
+    def innovation(pose: np.ndarray, z: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(ν (M, 2), H (M, 2, 5))``: ``ν = z − h(pose, landmarks)`` (bearing wrapped once:
+        ``wrap(β − atan2(Δy, Δx) + θ)``) and the Jacobian of :meth:`linearise`, for measurements
+        ``z (M, 2)`` of ``landmarks (M, 2)``."""
+        landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+        dx, dy = landmarks[:, 0] - pose[0], landmarks[:, 1] - pose[1]
+        nu = np.empty((len(dx), 2))
+        H = _range_bearing_jacobian(dx, dy, nu[:, 0])
+        np.subtract(z[:, 0], nu[:, 0], out=nu[:, 0])
+        bearing = z[:, 1] - np.arctan2(dy, dx)
+        bearing += pose[2]
+        nu[:, 1] = wrap_angle(bearing)
+        return nu, H
 
     @staticmethod
     def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -475,6 +558,29 @@ class RangeBearingSensor:
         G_z[:, 1, 0] = s
         G_z[:, 1, 1] = r * c
         return G_p, G_z
+
+    @staticmethod
+    def initialise(pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(g (k, 2), G_pose (k, 2, 3), G_z (k, 2, 2))``: :meth:`inverse` and
+        :meth:`inverse_jacobians` in one pass (the same arithmetic; fewer array operations)."""
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        k = len(z)
+        a = pose[2] + z[:, 1]
+        c, s = np.cos(a), np.sin(a)
+        rc, rs = z[:, 0] * c, z[:, 0] * s
+        xy = np.empty((k, 2))
+        np.add(pose[0], rc, out=xy[:, 0])
+        np.add(pose[1], rs, out=xy[:, 1])
+        G_p = np.empty((k, 2, 3))
+        G_p[:, :, :2] = _EYE2
+        np.negative(rs, out=G_p[:, 0, 2])
+        G_p[:, 1, 2] = rc
+        G_z = np.empty((k, 2, 2))
+        G_z[:, 0, 0] = c
+        np.negative(rs, out=G_z[:, 0, 1])
+        G_z[:, 1, 0] = s
+        G_z[:, 1, 1] = rc
+        return xy, G_p, G_z
 
 
 @dataclass(frozen=True)
@@ -549,6 +655,12 @@ class CartesianSensor:
         H[:, 1, 2] = -z_hat[:, 0]
         return z_hat, H
 
+    @classmethod
+    def innovation(cls, pose: np.ndarray, z: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(ν = z − h(pose, landmarks) (M, 2), H (M, 2, 5))`` (see :meth:`linearise`)."""
+        z_hat, H = cls.linearise(pose, landmarks)
+        return np.subtract(z, z_hat), H
+
     @staticmethod
     def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=float).reshape(-1, 2)
@@ -567,7 +679,12 @@ class CartesianSensor:
         G_z = np.broadcast_to(np.array([[c, -s], [s, c]]), (k, 2, 2)).copy()
         return G_p, G_z
 
+    @classmethod
+    def initialise(cls, pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(g (k, 2), G_pose (k, 2, 3), G_z (k, 2, 2))``: :meth:`inverse` and :meth:`inverse_jacobians`."""
+        return cls.inverse(pose, z), *cls.inverse_jacobians(pose, z)
+
 
 ObservationModel = RangeBearingSensor | CartesianSensor
-"""Any landmark observation model: ``observe``, ``jacobians``, ``linearise``, ``inverse``, ``inverse_jacobians``,
+"""Any landmark observation model: ``observe``, ``jacobians``, ``linearise``, ``innovation``, ``inverse``, ``inverse_jacobians``, ``initialise``,
 ``residual``, ``is_valid``, ``R``, ``max_range``, ``in_view``, all on ``(k, 2)`` measurements."""

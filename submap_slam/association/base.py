@@ -84,6 +84,9 @@ class Association:
         new_obs: ``(q,)`` indices of detections that start new landmarks.
         new_labels: ``(q,)`` labels for those landmarks (dataset ids in known mode, ``-1``
             where the estimator must number them).
+        linearisation: ``(ν (m, 2), H (m, 2, 5))``, the innovations and measurement Jacobians of
+            the matched pairs at the state the association saw, when it computed them (the
+            update then reuses them: :meth:`~submap_slam.ekf.EKFSlam.update`); ``None`` otherwise.
         Every other detection is rejected (ambiguous, or without an id in known mode).
     """
 
@@ -91,6 +94,7 @@ class Association:
     matched_slots: np.ndarray
     new_obs: np.ndarray
     new_labels: np.ndarray
+    linearisation: tuple[np.ndarray, np.ndarray] | None = None
 
 
 class Associator(ABC):

@@ -21,17 +21,23 @@ class KnownAssociator(Associator):
     confirms_immediately = True
 
     def associate(self, ekf, sensor, z, ids):
-        slot = ekf.slots_of(ids)
-        has_id = ids != UNKNOWN_ID
-        known = has_id & (slot >= 0)
-        new_obs = np.flatnonzero(has_id & (slot < 0))
-        if len(new_obs) > 1:
-            _, first = np.unique(ids[new_obs], return_index=True)
-            new_obs = new_obs[np.sort(first)]
-        matched_obs = np.flatnonzero(known)
+        # a pass over the scan's detections (a dozen or so) in Python costs less than the array
+        # operations it replaces
+        slot_of = ekf.slot_of_label
+        matched_obs, matched_slots, new_obs, new_ids = [], [], [], []
+        for i, label in enumerate(ids.tolist()):
+            if label == UNKNOWN_ID:
+                continue
+            slot = slot_of.get(label)
+            if slot is not None:
+                matched_obs.append(i)
+                matched_slots.append(slot)
+            elif label not in new_ids:  # an unseen id twice in one scan: the first starts it
+                new_obs.append(i)
+                new_ids.append(label)
         return Association(
-            matched_obs=matched_obs,
-            matched_slots=slot[matched_obs],
-            new_obs=new_obs,
-            new_labels=ids[new_obs].astype(np.int64),
+            matched_obs=np.array(matched_obs, dtype=np.int64),
+            matched_slots=np.array(matched_slots, dtype=np.int64),
+            new_obs=np.array(new_obs, dtype=np.int64),
+            new_labels=np.array(new_ids, dtype=np.int64),
         )

@@ -80,15 +80,18 @@ class EKFSlamEstimator(Estimator):
         a = self.associator.associate(ekf, sensor, z, ids)
         labels[idx[a.matched_obs]] = ekf.labels[a.matched_slots]
         try:
-            nis = ekf.update(sensor, a.matched_slots, z[a.matched_obs])
+            nis = ekf.update(sensor, a.matched_slots, z[a.matched_obs], a.linearisation)
             self.nis.append((nis, 2 * len(a.matched_obs)))
         except np.linalg.LinAlgError:
             self.counts["failed_updates"] += 1
-        new_labels = a.new_labels.copy()
+        new_labels = a.new_labels
         if len(new_labels):
-            fresh = np.flatnonzero(new_labels < 0)
-            new_labels[fresh] = np.arange(self._next_label, self._next_label + len(fresh))
-            self._next_label += len(fresh)
+            fresh = new_labels < 0  # the filter numbers these
+            if fresh.any():
+                new_labels = new_labels.copy()
+                count = int(np.count_nonzero(fresh))
+                new_labels[fresh] = np.arange(self._next_label, self._next_label + count)
+                self._next_label += count
             ekf.augment(sensor, z[a.new_obs], new_labels)
             labels[idx[a.new_obs]] = new_labels
         self.counts["matched"] += len(a.matched_obs)
