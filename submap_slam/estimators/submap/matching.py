@@ -33,6 +33,7 @@ from ...association.jcbb import jcbb_match_maps
 from ...association.pcm import LoopClosureHypothesis, PairwiseConsistency, SubmapChain
 from ...fusion.strategies import FusionStrategy
 from ...geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points, wrap_angle
+from .calibration import DisagreementScale
 from .config import SubmapConfig
 from .record import Submap
 from .relocalisation import UnanchoredPieces
@@ -71,8 +72,15 @@ class SubmapMatcher:
         self.graph.add_node(0)
         self.chain = SubmapChain()
         self.consistency = PairwiseConsistency(float(chi2.ppf(self.lc.pcm_confidence, 3)), self.lc.pcm_window)
+        self.disagreement = DisagreementScale(self.lc.scale_min_pairs)
+        """The variance factor of consecutive submaps' disagreement (:mod:`.calibration`)."""
         self.clique_sizes: list[int] = []
         self._footprints: list[tuple[np.ndarray, float]] = []  # per submap: landmark centre (base frame), radius
+
+    @property
+    def scale(self) -> float:
+        """The factor applied to the stated covariances in the consecutive submaps' gate."""
+        return self.disagreement.scale if self.lc.calibrate_scale else 1.0
 
     def canonical(self, g: int) -> int:
         """The global id ``g`` was merged into (``g`` itself if none)."""
@@ -148,11 +156,12 @@ class SubmapMatcher:
             J_pose, J_point = compose_jacobians(inv, np.array([*previous.landmarks[a], 0.0]))
             J = np.hstack([J_pose[:2] @ J_inv, J_point[:2, :2]])
             covs[a] = J @ block @ J.T
-        gate = chi2.ppf(self.lc.consecutive_confidence, 2)
-        pairs = _gated_assignment(predicted, covs, submap.landmarks, submap.landmark_covs, gate)
+        gate = float(chi2.ppf(self.lc.consecutive_confidence, 2)) * self.scale  # stated units
+        pairs, d2 = _gated_assignment(predicted, covs, submap.landmarks, submap.landmark_covs, gate)
         for a, b in pairs:
             gids[b] = self._gid(previous, a)
         self.counts["consecutive_matches"] += len(pairs)
+        self.disagreement.add(d2, gate)
 
     # ----------------------------------------------------------------- the submap graph
     def relative_priors(self, j: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -312,13 +321,14 @@ def prior_disagreement(transform: np.ndarray, cov: np.ndarray, prior: np.ndarray
     return float(delta @ np.linalg.solve(np.asarray(cov) + np.asarray(prior_cov), delta))
 
 
-def _gated_assignment(points_a, covs_a, points_b, covs_b, gate: float) -> list[tuple[int, int]]:
-    """One-to-one pairs ``(a, b)`` minimising the summed d² among pairs with d² ≤ ``gate``;
-    ``d² = Δᵀ (Σ_a + Σ_b)⁻¹ Δ`` for independent ``a`` and ``b`` (points ``(n, 2)``, covariances ``(n, 2, 2)``)."""
+def _gated_assignment(points_a, covs_a, points_b, covs_b, gate: float) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """One-to-one pairs ``(a, b)`` minimising the summed d² among pairs with d² ≤ ``gate``, and
+    their d² ``(k,)``; ``d² = Δᵀ (Σ_a + Σ_b)⁻¹ Δ`` for independent ``a`` and ``b`` (points
+    ``(n, 2)``, covariances ``(n, 2, 2)``)."""
     delta = points_a[:, None, :] - points_b[None, :, :]
     S = covs_a[:, None] + covs_b[None, :]
     d2 = np.einsum("abi,abi->ab", delta, np.linalg.solve(S, delta[..., None])[..., 0])
     cost = np.where(d2 <= gate, d2, 1e12)
     rows, cols = linear_sum_assignment(cost)
     ok = cost[rows, cols] < 1e12
-    return list(zip(rows[ok].tolist(), cols[ok].tolist()))
+    return list(zip(rows[ok].tolist(), cols[ok].tolist())), d2[rows[ok], cols[ok]]
