@@ -45,6 +45,13 @@ class LoopClosureConfig(BaseModel):
             the prior, but a handful of them can still fit a transform far from it (a grid turned
             by 180°, a shift by one lattice step under a loose prior). A wrong closure costs the
             whole map and a missed one only a constraint: hence a small false-rejection rate.
+        calibrate_scale: estimate online how far the submaps' stated covariances are from the
+            actual disagreement of consecutive submaps — one variance factor ``s``, the
+            maximum-likelihood fit of their shared landmarks' ``d²`` as ``s·χ²₂`` truncated at
+            the gate (:mod:`~submap_slam.estimators.submap.calibration`) — and gate the
+            consecutive pairings at ``s ×`` the ``consecutive_confidence`` quantile. Off: ``s = 1``.
+        scale_min_pairs: consecutive pairings before ``s`` departs from 1 (relative standard
+            error about ``1/√n``: 22 % at 20).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -62,6 +69,8 @@ class LoopClosureConfig(BaseModel):
     pcm_confidence: float = Field(0.999, gt=0, lt=1)
     pcm_window: int = Field(30, ge=1)
     prior_agreement_confidence: float = Field(1 - 1e-6, gt=0, lt=1)
+    calibrate_scale: bool = True
+    scale_min_pairs: int = Field(20, ge=1)
 
     @property
     def min_matched(self) -> int:
