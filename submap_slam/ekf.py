@@ -37,21 +37,26 @@ def _state_indices(capacity: int) -> np.ndarray:
     return idx
 
 
-@lru_cache(maxsize=64)
-def _scatter_offsets(m: int, d: int) -> np.ndarray:
-    """``(m, 4)`` flat offsets, in a ``(2m, d)`` array, of observation ``i``'s landmark block
-    (rows ``2i, 2i+1``, columns ``c, c+1``) from its first column ``c``: ``2di + (0, 1, d, d+1)``."""
-    offsets = (2 * d * np.arange(m))[:, None] + np.array([0, 1, d, d + 1])
+@lru_cache(maxsize=512)
+def _block_offsets(d: int) -> np.ndarray:
+    """``(4,)`` flat offsets ``(0, 1, d, d + 1)`` of a 2×2 block in a ``(·, d)`` array (read-only)."""
+    offsets = np.array([0, 1, d, d + 1])
     offsets.flags.writeable = False
     return offsets
 
 
-@lru_cache(maxsize=64)
-def _noise_blocks(sensor: ObservationModel, m: int) -> np.ndarray:
-    """``(2m, 2m)`` block-diagonal ``diag(R, …, R)`` of ``m`` measurements of ``sensor`` (read-only)."""
-    blocks = np.kron(np.eye(m), sensor.R)
-    blocks.flags.writeable = False
-    return blocks
+_NOISE_BLOCKS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _noise_blocks(R: np.ndarray, m: int) -> np.ndarray:
+    """``(2m, 2m)`` block-diagonal ``diag(R, …, R)`` (read-only), cached per ``R`` object and ``m``
+    (a sensor's ``R`` is one read-only array; the cache holds it, so its ``id`` stays unique)."""
+    hit = _NOISE_BLOCKS.get((id(R), m))
+    if hit is None or hit[0] is not R:
+        blocks = np.kron(np.eye(m), R)
+        blocks.flags.writeable = False
+        hit = _NOISE_BLOCKS[(id(R), m)] = (R, blocks)
+    return hit[1]
 
 
 class EKFSlam:
@@ -211,12 +216,14 @@ class EKFSlam:
         P = self._P[:d, :d]
         H = np.zeros((2 * m, d))
         H[:, :3] = H5[:, :, :3].reshape(2 * m, 3)
-        H.reshape(-1)[cols[:, :1] + _scatter_offsets(m, d)] = H5[:, :, 3:].reshape(m, 4)
+        # the landmark block of observation i: rows 2i, 2i+1, columns c, c+1 (flat indices)
+        first = cols[:, :1] + (2 * d) * _arange(m)[:, None]
+        H.reshape(-1)[first + _block_offsets(d)] = H5[:, :, 3:].reshape(m, 4)
         B = np.empty((d + 1, 2 * m))  # [P Hᵀ; νᵀ]: one product below gives both A and w
         np.matmul(P, H.T, out=B[:d])
         B[d] = nu.reshape(-1)
         S = H @ B[:d]
-        S += _noise_blocks(sensor, m)
+        S += _noise_blocks(sensor.R, m)
         # [A | w] = L⁻¹ [H P | ν] and then [A | w]ᵀ[A | w] = [[AᵀA, Aᵀw], [wᵀA, wᵀw]]: the
         # covariance update, the mean update and the NIS from one product
         Aw = _whitened(S, B)
@@ -240,7 +247,7 @@ class EKFSlam:
         B[:d] = P[:, :3] @ H_p.T + np.einsum("dmj,mkj->dmk", P[:, cols], H_l).reshape(d, 2 * m)
         B[d] = nu.reshape(-1)
         S = H_p @ B[:3, :] + np.einsum("mkj,mjn->mkn", H_l, B[cols]).reshape(2 * m, 2 * m)
-        S += _noise_blocks(sensor, m)
+        S += _noise_blocks(sensor.R, m)
         Aw = _whitened(S, B)
         A, w = Aw[:, :d], Aw[:, d]
         nis = float(w @ w)

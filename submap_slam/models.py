@@ -46,6 +46,8 @@ def _require_nonnegative(owner: str, **values: float) -> None:
 
 _EYE2 = np.eye(2)
 _EYE2.flags.writeable = False
+_ORIGIN = np.zeros(3)
+_ORIGIN.flags.writeable = False
 _BEARING_HEADING = np.array([0.0, -1.0])  # ∂[r, β]/∂θ of a range-bearing measurement
 _BEARING_HEADING.flags.writeable = False
 
@@ -86,9 +88,7 @@ class MotionModel:
         in ``δ_noisy = δ ⊕ ξ`` (GTSAM's convention for ``BetweenFactorPose2``):
         ``Σ = M V Q Vᵀ Mᵀ`` with ``V`` taken at the origin and ``M = diag(R(δθ)ᵀ, 1)``.
         """
-        origin = np.zeros(3)
-        delta = self.predict(origin, u, dt)
-        _, V = self.jacobians(origin, u, dt)
+        delta, _, V = self.propagate(_ORIGIN, u, dt)
         c, s = math.cos(delta[2]), math.sin(delta[2])
         M = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         MV = M @ V

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -16,6 +17,7 @@ from ..models import ObservationModel
 __all__ = ["Association", "AssociationConfig", "Associator", "chi2_gate"]
 
 
+@lru_cache(maxsize=256)
 def chi2_gate(confidence: float, dof: int = 2) -> float:
     """Squared Mahalanobis threshold: ``χ²_dof`` quantile at ``confidence`` (0.95, 2 → 5.991)."""
     return float(chi2.ppf(confidence, dof))
