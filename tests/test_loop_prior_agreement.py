@@ -39,17 +39,26 @@ def test_a_match_turned_against_its_prior_is_rejected(prior_heading, accepted):
     old_points = np.array([[2.0, 1.0], [6.0, -3.0], [-4.0, 5.0], [1.0, 8.0], [-7.0, -2.0], [5.0, 6.5]])
     truth = np.array([3.0, -1.0, np.pi])  # the new base in the old base's frame
     new_points = transform_points(inverse(truth), old_points)
-    matcher = SubmapMatcher(SubmapConfig(), known=False, fusion=None, pieces=None, counts=Counter())
+    # CCDA's own heading test (on by default) would cut the turned pairings before the fit:
+    # off here, so that this test sees the match
+    config = SubmapConfig(loop_closure={"ccda": {"heading_confidence": None}})
+    matcher = SubmapMatcher(config, known=False, fusion=None, pieces=None, counts=Counter())
     prior = np.array([3.0, -1.0, prior_heading])
     prior_cov = np.diag([20.0**2, 20.0**2, 0.3**2])
-    match, info = matcher.match(_submap(0, old_points), _submap(2, new_points), prior, prior_cov)
+    old, new = _submap(0, old_points), _submap(2, new_points)
+    match, info = matcher.match(old, new, prior, prior_cov)
     bound = chi2.ppf(SubmapConfig().loop_closure.prior_agreement_confidence, 3)
+    default = SubmapMatcher(SubmapConfig(), known=False, fusion=None, pieces=None, counts=Counter())
+    with_heading_test, heading_info = default.match(old, new, prior, prior_cov)
     if accepted:
         assert match is not None
         np.testing.assert_allclose(match.transform[:2], truth[:2], atol=1e-6)
         assert abs(wrap_angle(match.transform[2] - truth[2])) < 1e-6
         assert info["prior_d2"] < 1.0
+        np.testing.assert_allclose(with_heading_test.transform, match.transform, atol=1e-9)
     else:
         assert match is None
         assert info["reason"] == "disagrees with the relative-pose prior"
         assert info["prior_d2"] > bound
+        # with the default heading test no pairings agree: rejected before any fit
+        assert with_heading_test is None and heading_info["reason"] == "too few consistent pairings"
