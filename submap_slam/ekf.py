@@ -45,20 +45,6 @@ def _block_offsets(d: int) -> np.ndarray:
     return offsets
 
 
-_NOISE_BLOCKS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _noise_blocks(R: np.ndarray, m: int) -> np.ndarray:
-    """``(2m, 2m)`` block-diagonal ``diag(R, …, R)`` (read-only), cached per ``R`` object and ``m``
-    (a sensor's ``R`` is one read-only array; the cache holds it, so its ``id`` stays unique)."""
-    hit = _NOISE_BLOCKS.get((id(R), m))
-    if hit is None or hit[0] is not R:
-        blocks = np.kron(np.eye(m), R)
-        blocks.flags.writeable = False
-        hit = _NOISE_BLOCKS[(id(R), m)] = (R, blocks)
-    return hit[1]
-
-
 class EKFSlam:
     """Mean and covariance of a robot pose and a growing set of point landmarks.
 
@@ -83,6 +69,7 @@ class EKFSlam:
         self._cols = self._idx[:, ROBOT_DIM:].copy()  # (capacity, 2): the landmark's
         self.num_landmarks = 0
         self._slot_of_label: dict[int, int] = {}
+        self._noise: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # m → (R, diag(R, …, R)): _noise_blocks
 
     # ----------------------------------------------------------------- views
     @property
@@ -223,7 +210,7 @@ class EKFSlam:
         np.matmul(P, H.T, out=B[:d])
         B[d] = nu.reshape(-1)
         S = H @ B[:d]
-        S += _noise_blocks(sensor.R, m)
+        S += self._noise_blocks(sensor.R, m)
         # [A | w] = L⁻¹ [H P | ν] and then [A | w]ᵀ[A | w] = [[AᵀA, Aᵀw], [wᵀA, wᵀw]]: the
         # covariance update, the mean update and the NIS from one product
         Aw = _whitened(S, B)
@@ -247,7 +234,7 @@ class EKFSlam:
         B[:d] = P[:, :3] @ H_p.T + np.einsum("dmj,mkj->dmk", P[:, cols], H_l).reshape(d, 2 * m)
         B[d] = nu.reshape(-1)
         S = H_p @ B[:3, :] + np.einsum("mkj,mjn->mkn", H_l, B[cols]).reshape(2 * m, 2 * m)
-        S += _noise_blocks(sensor.R, m)
+        S += self._noise_blocks(sensor.R, m)
         Aw = _whitened(S, B)
         A, w = Aw[:, :d], Aw[:, d]
         nis = float(w @ w)
@@ -333,6 +320,16 @@ class EKFSlam:
         self._labels[: self.num_landmarks] = labels
         self._slot_of_label.clear()
         self._slot_of_label.update((label, slot) for slot, label in enumerate(labels.tolist()))
+
+    def _noise_blocks(self, R: np.ndarray, m: int) -> np.ndarray:
+        """``(2m, 2m)`` block-diagonal ``diag(R, …, R)`` (read-only), kept per ``m`` while the
+        sensor's ``R`` (one read-only array per sensor) stays the same object."""
+        hit = self._noise.get(m)
+        if hit is None or hit[0] is not R:
+            blocks = np.kron(np.eye(m), R)
+            blocks.flags.writeable = False
+            hit = self._noise[m] = (R, blocks)
+        return hit[1]
 
     def _reserve(self, num_landmarks: int) -> None:
         """Grow the storage (doubling) so that it holds ``num_landmarks`` landmarks."""
