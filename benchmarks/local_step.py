@@ -15,7 +15,9 @@ ratios come from one run on one machine:
    by the thread's CPU clock and by the wall clock; one BLAS thread (as ``runner.run`` sets).
 2. **End to end**: ``runner.run("submap", dataset, {"local": {"association": {"mode": mode}}})`` on
    the 35,000-step, 4,000-landmark procedural world: total (``Result.total_time``), the sum of the
-   step times, ``finalize`` (total − steps), the median and the worst step.
+   step times, ``finalize`` (total − steps), the median and the worst step, the final ½χ². With
+   ``--e2e-update-every K`` also known association with ``update_every = K`` (row mode
+   ``known/K``, the working tree only: a global solve every ``K`` closures).
 
 Run from the repository root::
 
@@ -23,6 +25,7 @@ Run from the repository root::
     python benchmarks/local_step.py --before ed49f2f --e2e after   # the end-to-end world at the working tree only
     python benchmarks/local_step.py --before ed49f2f --e2e-modes known   # end to end with known association only
     python benchmarks/local_step.py --quick            # smoke run, small worlds, about a minute
+    python benchmarks/local_step.py --no-local --e2e-modes known --e2e-update-every 10   # known ids, two schedules
 
 Outputs (``--out``, default ``benchmarks/results``): ``local_step.md``, ``local_step.json``,
 ``local_step.png``; with ``--no-local`` (the end-to-end world only) ``local_step_e2e.md`` and
@@ -69,7 +72,8 @@ E2E_COLUMNS = [
     ("version", "code", ""), ("mode", "association", ""), ("total_s", "total [s]", ".1f"),
     ("steps_s", "steps [s]", ".1f"), ("finalize_s", "finalize [s]", ".1f"),
     ("median_step_ms", "median step [ms]", ".3f"), ("worst_step_ms", "worst step [ms]", ".0f"),
-    ("ate_m", "ATE [m]", ".4f"), ("speedup", "total before/after", ".2f"), ("status", "status", ""),
+    ("ate_m", "ATE [m]", ".4f"), ("final_error", "final ½χ²", ".6f"), ("speedup", "total before/after", ".2f"),
+    ("status", "status", ""),
 ]
 
 
@@ -131,12 +135,15 @@ def measure_e2e(spec: dict[str, Any]) -> dict[str, Any]:
     from submap_slam import evaluation, runner
 
     dataset = _world(spec["landmarks"], spec["steps"], spec["seed"])
-    result = runner.run("submap", dataset, {"local": {"association": {"mode": spec["mode"]}}})
+    mode, _, every = spec["mode"].partition("/")  # "known/10": known association, update_every 10
+    config = {"local": {"association": {"mode": mode}}, **({"update_every": int(every)} if every else {})}
+    result = runner.run("submap", dataset, config)
     steps = np.asarray(result.step_times)
     return {"mode": spec["mode"], "steps": len(steps), "total_s": float(result.total_time),
             "steps_s": float(steps.sum()), "finalize_s": float(result.total_time - steps.sum()),
             "median_step_ms": 1e3 * float(np.median(steps)), "worst_step_ms": 1e3 * float(steps.max()),
-            "ate_m": float(evaluation.evaluate(result, dataset)["ate"]), "status": "ok"}
+            "ate_m": float(evaluation.evaluate(result, dataset)["ate"]),
+            "final_error": float(result.diagnostics.get("final_error", float("nan"))), "status": "ok"}
 
 
 def measure(spec: dict[str, Any]) -> dict[str, Any]:
@@ -213,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="skip the local-step measurement (item 1): only the end-to-end world")
     parser.add_argument("--e2e-modes", nargs="+", choices=MODES, default=list(MODES), metavar="MODE",
                         help=f"association modes of the end-to-end world ({', '.join(MODES)}) {default_text(' '.join(MODES))}")
+    parser.add_argument("--e2e-update-every", type=int, metavar="K",
+                        help="also run the end-to-end world with known ids and update_every = K (row 'known/K')")
     parser.add_argument("--timeout", type=float, default=1800.0, metavar="SECONDS",
                         help=f"wall time allowed per child {default_text(1800)}")
     parser.add_argument("--seed", type=int, default=0, help=f"simulation seed {default_text(0)}")
@@ -243,7 +252,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {version:6s} {row['mode']:5s} map ≤ {row['size']:2d}: median {row['cpu_median_ms']:.3f} ms "
                       f"CPU, p99 {row['cpu_p99_ms']:.3f}, worst {row['cpu_max_ms']:.2f}", flush=True)
         for version, library in [v for v in versions if args.e2e == "both" or args.e2e == v[0]]:
-            for mode in args.e2e_modes:
+            extra = [f"known/{args.e2e_update_every}"] if args.e2e_update_every and version == "after" else []
+            for mode in [*args.e2e_modes, *extra]:
                 spec = {"kind": "e2e", "landmarks": e2e_world[0], "steps": e2e_world[1], "seed": args.seed, "mode": mode}
                 child = in_child(spec, library, args.timeout, f"end to end, {mode}, {version}")
                 row = {"version": version, "mode": mode, **child.outcome_row(args.timeout)}
@@ -257,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     local_table = markdown_table(local_rows, LOCAL_COLUMNS) if local_rows else "(not run)"
     e2e_table = markdown_table(e2e_rows, E2E_COLUMNS) if e2e_rows else "(not run)"
     settings = {"quick": args.quick, "before": args.before, "e2e": args.e2e, "e2e_modes": args.e2e_modes,
+                "e2e_update_every": args.e2e_update_every,
                 "local": not args.no_local,
                 "seed": args.seed, "world": SCALING_WORLD,
                 "local_world": local_world, "e2e_world": e2e_world, "sizes": list(SIZES), "targets": TARGETS,
@@ -267,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         (f"`python benchmarks/local_step.py{' --quick' if args.quick else ''}"
          f"{f' --before {args.before}' if args.before else ''}{f' --e2e {args.e2e}' if args.e2e != 'both' else ''}"
          f"{f' --e2e-modes {chr(32).join(args.e2e_modes)}' if list(args.e2e_modes) != list(MODES) else ''}"
-         f"{' --no-local' if args.no_local else ''}`. "
+         f"{' --no-local' if args.no_local else ''}{f' --e2e-update-every {args.e2e_update_every}' if args.e2e_update_every else ''}`. "
          f"\"before\": the library of git revision `{args.before}`; \"after\": the working tree at "
          f"`{settings['after_commit']}`. Ratios are from this one run."),
         "",

@@ -27,7 +27,7 @@ import numpy as np
 from ..models import ObservationModel
 from .batch import FullSlamEstimate, FullSlamProblem
 from .conversions import from_pose2, landmark_key, pose_cov_body_to_world, pose_key
-from .isam2_params import isam2_params
+from .isam2_params import hold_linearization_point, isam2_params
 from .slam_factors import CARTESIAN_GROUP_SIZE
 
 __all__ = ["ISAM2FullSlam"]
@@ -56,6 +56,7 @@ class ISAM2FullSlam(FullSlamProblem):
         super().__init__(sensor, initial_pose, initial_cov, anchor_sigma, cartesian_factor_size, cartesian_model)
         self.factorization = factorization
         self.isam = gtsam.ISAM2(isam2_params(factorization, relinearize_threshold, relinearize_skip, wildfire_threshold))
+        self._linearization_point = hold_linearization_point(self.isam)  # Python factors read it uncopied
         self.updates = 0
         self._new_values = gtsam.Values()  # initial guesses not yet given to iSAM2
         self._latest = gtsam.Pose2()  # iSAM2's estimate, or the prediction, of the latest pose

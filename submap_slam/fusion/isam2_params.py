@@ -1,4 +1,5 @@
-"""The one builder of ``gtsam.ISAM2Params`` for every iSAM2 in the package."""
+"""The one builder of ``gtsam.ISAM2Params`` for every iSAM2 in the package, and the hold on an
+iSAM2's linearisation point that spares its Python factors a copy of every variable."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from typing import Literal
 
 import gtsam
 
-__all__ = ["isam2_params"]
+__all__ = ["hold_linearization_point", "isam2_params"]
 
 
 def isam2_params(
@@ -44,3 +45,18 @@ def isam2_params(
         gauss_newton.setWildfireThreshold(wildfire_threshold)
         params.setOptimizationParams(gauss_newton)
     return params
+
+
+def hold_linearization_point(isam: gtsam.ISAM2) -> gtsam.Values:
+    """A Python handle on ``isam``'s linearisation point (its ``theta_``, by reference); keep it
+    as long as ``isam`` is used.
+
+    A ``CustomFactor`` is called with the ``Values`` it is linearised at. pybind11 hands Python a
+    C++ object that no Python handle refers to as a *copy*: inside iSAM2 that is a copy of every
+    variable at each call of a Python factor, O(map) per relinearised factor (3.8 ms a call with
+    10,000 variables, against 0.06 ms with the handle held: 200 calls in one update took 1291 ms
+    and 11 ms). With a handle on ``theta_`` alive, pybind11 passes that object itself: the same
+    values, not a copy, so the same result. ``theta_`` is one object for the instance's life
+    (variables are inserted into it in place).
+    """
+    return isam.getLinearizationPoint()
