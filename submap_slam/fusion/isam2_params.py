@@ -53,7 +53,7 @@ def hold_linearization_point(isam: gtsam.ISAM2) -> gtsam.Values:
 
     A ``CustomFactor`` is called with the ``Values`` it is linearised at. pybind11 hands Python a
     C++ object that no Python handle refers to as a *copy*: inside iSAM2 that is a copy of every
-    variable at each call of a Python factor, O(map) per relinearised factor (3.8 ms a call with
+    variable at each call of a Python factor, O(map) per relinearised factor (6.5 ms a call with
     10,000 variables, against 0.06 ms with the handle held: 200 calls in one update took 1291 ms
     and 11 ms). With a handle on ``theta_`` alive, pybind11 passes that object itself: the same
     values, not a copy, so the same result. ``theta_`` is one object for the instance's life
