@@ -9,7 +9,8 @@ ids. Otherwise a landmark is paired
   candidates being the submaps whose landmark footprints may overlap the new one's within the
   uncertainty of their relative pose, composed along the *submap graph* (networkx; nodes: bases,
   edges: the submaps' end poses and accepted loop closures, each a relative pose with its
-  covariance). A closure found is fused only if it is pairwise consistent with the others (PCM,
+  covariance). Consecutive candidates too small to match alone are matched as one map
+  (:class:`RegionMap`). A closure found is fused only if it is pairwise consistent with the others (PCM,
   :mod:`~submap_slam.association.pcm`); its transform goes to the fusion strategy, its pairings
   give the new landmarks old ids, and two old ids paired with one landmark are merged.
 
@@ -22,23 +23,35 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from ...association.ccda import fit_se2, match_maps
+from ...association.ccda import false_alarms, fit_se2, match_maps
 from ...association.jcbb import jcbb_match_maps
 from ...association.pcm import LoopClosureHypothesis, PairwiseConsistency, SubmapChain
 from ...fusion.strategies import FusionStrategy
-from ...geometry import compose, compose_jacobians, inverse, inverse_jacobian, transform_points, wrap_angle
+from ...geometry import (
+    compose,
+    compose_jacobians,
+    inverse,
+    inverse_jacobian,
+    point_transform_jacobians,
+    rotation,
+    transform_points,
+    wrap_angle,
+)
 from .calibration import DisagreementScale
 from .config import SubmapConfig
 from .record import Submap
 from .relocalisation import UnanchoredPieces
 
-__all__ = ["SubmapMatcher", "prior_disagreement"]
+__all__ = ["RegionMap", "SubmapMatcher", "prior_disagreement"]
+
+REASON_REGION_NOT_SIGNIFICANT = "not significant (a region of small submaps)"
 
 
 class SubmapMatcher:
@@ -71,6 +84,7 @@ class SubmapMatcher:
         (``"sequential"``: a submap's end pose; ``"loop"``: a loop closure)."""
         self.graph.add_node(0)
         self.chain = SubmapChain()
+        self._submaps_of: dict[int, list[int]] = {}  # known ids: label → the closed submaps holding it, in order
         self.consistency = PairwiseConsistency(float(chi2.ppf(self.lc.pcm_confidence, 3)), self.lc.pcm_window)
         self.disagreement = DisagreementScale(self.lc.scale_min_pairs)
         """The variance factor of consecutive submaps' disagreement (:mod:`.calibration`)."""
@@ -208,7 +222,9 @@ class SubmapMatcher:
     # ----------------------------------------------------------------- loop closures
     def _candidates(self, submap: Submap, submaps: Sequence[Submap]) -> list[tuple[int, np.ndarray]]:
         """Older submaps (not the previous one) whose footprints may overlap the new one's, each
-        with the covariance ``(3, 3)`` of the new base in its frame."""
+        with the covariance ``(3, 3)`` of the new base in its frame, in index order. One with
+        fewer landmarks than the matcher needs is kept: it may be matched with its neighbours
+        (:meth:`_regions`)."""
         j = submap.index
         if j < 2 or len(submap.labels) < self.lc.min_matched:
             return []
@@ -217,7 +233,7 @@ class SubmapMatcher:
         out = []
         for i in range(j - 1):
             centre_i, radius_i = self._footprints[i]
-            if len(submaps[i].labels) < self.lc.min_matched:
+            if len(submaps[i].labels) == 0:
                 continue
             mean, cov = priors[i]  # pose of B_i in B_j's frame
             J_a, _ = compose_jacobians(mean, np.array([*centre_i, 0.0]))
@@ -229,15 +245,88 @@ class SubmapMatcher:
                 out.append((i, J @ cov @ J.T))  # covariance of B_j in B_i's frame
         return out
 
+    def _regions(self, candidates: list[tuple[int, np.ndarray]], submaps: Sequence[Submap]) -> list[list[tuple[int, np.ndarray]]]:
+        """Candidates grouped for matching: each on its own, except that consecutive candidates
+        each with fewer landmarks than the matcher needs (submaps without landmarks between
+        them skipped, the chain unbroken) form one run, matched as one map (:meth:`_region_map`):
+        a stretch of old path seen in pieces too small to match. Candidates matched without a
+        prior stay alone (across a kidnap each old submap is placed on its own). A run with
+        fewer landmarks in all than the matcher needs is dropped.
+
+        Only small submaps are joined: joining large ones too adds chance pairings to maps that
+        match on their own (measured: a grid world went from 4.6× to 105× the batch ATE). A match
+        of a run must also be significant (:meth:`match`): in a dense arena (MRCLAM) chance
+        4-cliques among the pieces of several submaps are common (robot 1 went from 0.25 to
+        2.26 m without that test)."""
+        runs: list[list[tuple[int, np.ndarray]]] = []
+        small = lambda k: len(submaps[k].labels) < self.lc.min_matched  # noqa: E731
+        for candidate in candidates:
+            i, cov = candidate
+            last = runs[-1] if runs else None
+            if (last is not None and small(i) and small(last[-1][0]) and not self._blind(cov)
+                    and not self._blind(last[-1][1]) and self._linked(last[-1][0], i, submaps)):
+                last.append(candidate)
+            else:
+                runs.append([candidate])
+        return [run for run in runs if sum(len(submaps[i].labels) for i, _ in run) >= self.lc.min_matched]
+
+    def _blind(self, prior_cov: np.ndarray) -> bool:
+        """Whether a relative-pose prior is too wide to gate: matched without it."""
+        return bool(np.sqrt(np.linalg.eigvalsh(prior_cov[:2, :2])[-1]) > self.no_prior_sigma)
+
+    def _linked(self, m: int, n: int, submaps: Sequence[Submap]) -> bool:
+        """Whether submaps ``m < n`` follow each other along the chain: no kidnap between them
+        and no landmark in the submaps strictly between."""
+        return all(k not in self.pieces.broken for k in range(m, n)) and all(
+            len(submaps[k].labels) == 0 for k in range(m + 1, n)
+        )
+
+    def _region_map(self, run: list[tuple[int, np.ndarray]], submaps: Sequence[Submap]) -> "RegionMap":
+        """The landmarks of a run of consecutive submaps in one frame: that of the member with
+        the most landmarks (the reference ``r``).
+
+        A member ``m``'s landmark ``p`` is carried to ``r``'s frame by ``T_rm ⊕ p``, ``T_rm`` the
+        current estimate of base ``m`` in base ``r``'s frame; its covariance adds ``T_rm``'s
+        uncertainty along the chain (``J C_rm Jᵀ``, :class:`~submap_slam.association.pcm.SubmapChain`)
+        to ``R Σ_p Rᵀ``. Members of a run are consecutive, so ``C_rm`` is small. One global
+        landmark seen by several members enters once, from the member that knows it best. The
+        landmarks are treated as independent (CCDA's model); the shared ``C_rm`` only inflates
+        the distances between one member's landmarks, which makes the distance test looser."""
+        ref = max(run, key=lambda c: len(submaps[c[0]].labels))[0]
+        base_r_inv = inverse(self.fusion.base(ref))
+        best: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+        for m, _ in run:
+            member = submaps[m]
+            if m == ref:
+                points, covs = member.landmarks, member.landmark_covs
+            else:
+                rel = compose(base_r_inv, self.fusion.base(m))
+                _, rel_cov = self.chain.relative(ref, m)
+                R = rotation(float(rel[2]))
+                J = point_transform_jacobians(float(rel[2]), member.landmarks)
+                points = transform_points(rel, member.landmarks)
+                covs = R @ member.landmark_covs @ R.T + J @ rel_cov @ J.transpose(0, 2, 1)
+            for row in range(len(member.labels)):
+                g = self.canonical(self._gid(member, row))
+                spread = float(np.trace(covs[row]))
+                if g not in best or spread < best[g][0]:
+                    best[g] = (spread, points[row], covs[row])
+        gids = np.array(list(best), dtype=np.int64)
+        points = np.array([best[g][1] for g in gids.tolist()]).reshape(-1, 2)
+        covs = np.array([best[g][2] for g in gids.tolist()]).reshape(-1, 2, 2)
+        return RegionMap(ref, points, covs, gids, tuple(m for m, _ in run))
+
     def _match_loops(self, submap: Submap, submaps: Sequence[Submap], gids: np.ndarray) -> None:
         j = submap.index
         base_j = self.fusion.base(j)
         used = set(gids[gids >= 0].tolist())
-        for i, prior_cov in self._candidates(submap, submaps):
+        for run in self._regions(self._candidates(submap, submaps), submaps):
+            old = self._region_map(run, submaps)
+            i = old.index
+            prior_cov = dict(run)[i]
             self.counts["loop_candidates"] += 1
-            old = submaps[i]
             prior = compose(inverse(self.fusion.base(i)), base_j)
-            blind = np.sqrt(np.linalg.eigvalsh(prior_cov[:2, :2])[-1]) > self.no_prior_sigma
+            blind = self._blind(prior_cov)
             match, info = self.match(old, submap, None if blind else prior, prior_cov)
             if match is None:
                 self.counts["loop_rejected"] += 1
@@ -257,18 +346,21 @@ class SubmapMatcher:
             self.graph.add_edge(i, j, rel=match.transform, cov=match.covariance, kind="loop")
             self.fusion.add_loop_closure(i, j, match.transform, match.covariance)
             for a, b in match.pairs.tolist():
-                g = self.canonical(self._gid(old, a))
+                g = self.canonical(int(old.gids[a]))
                 if gids[b] < 0 and g not in used:
                     gids[b] = g
                     used.add(g)
                 elif gids[b] >= 0 and self.canonical(gids[b]) != g:
                     self._merge(self.canonical(gids[b]), g)
 
-    def match(self, old: Submap, new: Submap, prior: np.ndarray | None, prior_cov: np.ndarray):
+    def match(self, old: "Submap | RegionMap", new: Submap, prior: np.ndarray | None, prior_cov: np.ndarray):
         """The configured matcher on two submaps' landmarks: ``(MapMatch or None, info)``.
 
         ``prior``: ``(3,)`` ``new``'s base in ``old``'s frame, with covariance ``prior_cov``
-        ``(3, 3)``; ``None``: unknown, CCDA without a prior whatever the matcher.
+        ``(3, 3)``; ``None``: unknown, CCDA without a prior whatever the matcher. A match under
+        a prior must agree with it; one of a :class:`RegionMap` of several submaps must also be
+        significant: :func:`~submap_slam.association.ccda.false_alarms` (chance matches of as
+        many pairings, the graph's edges as the hypotheses) at most ``ccda.max_false_alarms``.
         """
         lc = self.lc
         args = (old.landmarks, old.landmark_covs, new.landmarks, new.landmark_covs)
@@ -282,6 +374,14 @@ class SubmapMatcher:
             info["prior_d2"] = d2 = prior_disagreement(match.transform, match.covariance, prior, prior_cov)
             if d2 > chi2.ppf(lc.prior_agreement_confidence, 3):
                 return None, {**info, "reason": "disagrees with the relative-pose prior"}
+            if isinstance(old, RegionMap) and len(old.members) > 1 and lc.ccda.max_false_alarms is not None:
+                # pairings gathered from several small submaps: held to the a-contrario bound
+                # CCDA applies without a prior, the prior-gated graph's edges as the hypotheses
+                info["false_alarms"] = alarms = false_alarms(
+                    len(match.pairs), max(info.get("edges", 1), 1), old.landmarks, old.landmark_covs,
+                    new.landmark_covs, len(new.labels), lc.ccda.confidence)
+                if alarms > lc.ccda.max_false_alarms:
+                    return None, {**info, "reason": REASON_REGION_NOT_SIGNIFICANT}
         return match, info
 
     def _merge(self, g_new: int, g_old: int) -> None:
@@ -297,11 +397,13 @@ class SubmapMatcher:
         its transform fitted to the shared landmarks."""
         j = submap.index
         row_of = {int(lb): r for r, lb in enumerate(submap.labels.tolist())}
-        for i in range(j - 1):
+        # only the submaps that share enough labels (an index by label, not a scan of every submap)
+        shared_with = Counter(i for lb in row_of for i in self._submaps_of.get(lb, ()) if i < j - 1)
+        for lb in row_of:
+            self._submaps_of.setdefault(lb, []).append(j)
+        for i in sorted(i for i, n in shared_with.items() if n >= self.lc.min_shared):
             old = submaps[i]
             shared = [(r, row_of[int(lb)]) for r, lb in enumerate(old.labels.tolist()) if int(lb) in row_of]
-            if len(shared) < self.lc.min_shared:
-                continue
             a, b = np.array(shared).T
             fit = fit_se2(old.landmarks[a], old.landmark_covs[a], submap.landmarks[b], submap.landmark_covs[b])
             if fit is None:
@@ -310,6 +412,26 @@ class SubmapMatcher:
             self.counts["loop_accepted"] += 1
             self.graph.add_edge(i, j, rel=transform, cov=cov, kind="loop")
             self.fusion.add_loop_closure(i, j, transform, cov)
+
+
+@dataclass(frozen=True, eq=False)
+class RegionMap:
+    """The landmarks of a run of consecutive old submaps in the frame of one of them
+    (:meth:`SubmapMatcher._region_map`).
+
+    Attributes:
+        index: the reference submap, whose base frame the landmarks are in.
+        landmarks: ``(m, 2)`` positions, m, in that frame.
+        landmark_covs: ``(m, 2, 2)`` their covariances, the members' relative poses included.
+        gids: ``(m,)`` canonical global ids.
+        members: the submaps of the run, in index order.
+    """
+
+    index: int
+    landmarks: np.ndarray
+    landmark_covs: np.ndarray
+    gids: np.ndarray
+    members: tuple[int, ...]
 
 
 def prior_disagreement(transform: np.ndarray, cov: np.ndarray, prior: np.ndarray, prior_cov: np.ndarray) -> float:
