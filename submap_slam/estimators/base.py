@@ -118,11 +118,15 @@ class Estimator(ABC):
         """Indices, measurements ``(k, 2)`` and ids of the usable detections of ``step``.
 
         Detections the sensor model calls invalid (non-finite; for range-bearing, a non-positive
-        range) are rejected and counted.
+        range) are rejected and counted. When all are valid the ids are the step's own array
+        (read only).
         """
         obs = step.observations
-        z = np.column_stack([obs.range, obs.bearing])
+        z = np.empty((len(obs.range), 2))
+        z[:, 0], z[:, 1] = obs.range, obs.bearing
         ok = self.setup.sensor.is_valid(z)
+        if ok.all():  # the usual case: no index arrays to build
+            return np.arange(len(z)), z, obs.landmark_id
         self.invalid_observations += int(len(ok) - np.count_nonzero(ok))
         idx = np.flatnonzero(ok)
         return idx, z[idx], obs.landmark_id[idx]

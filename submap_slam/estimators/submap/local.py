@@ -95,9 +95,11 @@ class LocalMap:
         motion = self.setup.motion
         Q = step.control_cov if step.control_cov is not None else motion.noise_cov(step.control, step.dt)
         self._steps.append(motion.relative_motion(step.control, step.dt, Q))
-        used = np.flatnonzero(labels >= 0)
-        if len(used):
-            z = np.column_stack([step.observations.range[used], step.observations.bearing[used]])
+        used = labels >= 0
+        if used.any():
+            obs = step.observations
+            z = np.empty((np.count_nonzero(used), 2))
+            z[:, 0], z[:, 1] = obs.range[used], obs.bearing[used]
             self._detections.append((len(self._steps), z, self.run_labels(labels[used])))
 
     def should_close(self) -> bool:
