@@ -76,9 +76,20 @@ class MotionModel:
         call (models override it to share the arithmetic: a filter step calls both)."""
         return self.predict(pose, u, dt), *self.jacobians(pose, u, dt)
 
-    def noise_cov(self, u: np.ndarray, dt: float) -> np.ndarray:
-        """``Q (q, q)``: covariance of the control noise for one step."""
+    @property
+    def control_sigmas(self) -> tuple[float, ...]:
+        """Standard deviations ``(q,)`` of independent control noise, the same at every step
+        (models whose noise is of that kind; others override :meth:`noise_cov`)."""
         raise NotImplementedError
+
+    def noise_cov(self, u: np.ndarray, dt: float) -> np.ndarray:
+        """``Q (q, q)``: covariance of the control noise for one step; by default
+        ``diag(control_sigmas²)``, computed once (read-only)."""
+        return self._constant_noise_cov
+
+    @cached_property
+    def _constant_noise_cov(self) -> np.ndarray:
+        return _read_only(np.diag([sigma**2 for sigma in self.control_sigmas]))
 
     def relative_motion(self, u: np.ndarray, dt: float, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The step as a relative pose ``δ`` in the body frame, and its ``(3, 3)`` covariance.
@@ -125,23 +136,10 @@ class UnicycleModel(MotionModel):
         _require_nonnegative("UnicycleModel", sigma_v=self.sigma_v, sigma_omega=self.sigma_omega)
 
     def predict(self, pose, u, dt):
-        x, y, theta = pose
-        d, a = u[0] * dt, u[1] * dt
-        s, _ = _sinc_half(a)
-        c = theta + 0.5 * a
-        return np.array([x + d * s * math.cos(c), y + d * s * math.sin(c), wrap_angle(theta + a)])
+        return self.propagate(pose, u, dt)[0]
 
     def jacobians(self, pose, u, dt):
-        theta = pose[2]
-        d, a = u[0] * dt, u[1] * dt
-        s, ds = _sinc_half(a)
-        c = theta + 0.5 * a
-        cc, sc = math.cos(c), math.sin(c)
-        G = np.array([[1.0, 0.0, -d * s * sc], [0.0, 1.0, d * s * cc], [0.0, 0.0, 1.0]])
-        dx_da = d * (-0.5 * sc * s + cc * ds)
-        dy_da = d * (0.5 * cc * s + sc * ds)
-        V = np.array([[dt * s * cc, dt * dx_da], [dt * s * sc, dt * dy_da], [0.0, dt]])
-        return G, V
+        return self.propagate(pose, u, dt)[1:]
 
     def propagate(self, pose, u, dt):
         x, y, theta = np.asarray(pose, dtype=float).tolist()[:3]  # Python floats: cheaper scalar arithmetic
@@ -156,13 +154,9 @@ class UnicycleModel(MotionModel):
         V = np.array([[dt * s * cc, dt * dx_da], [dt * s * sc, dt * dy_da], [0.0, dt]])
         return pose_next, G, V
 
-    def noise_cov(self, u, dt):
-        """``diag(sigma_v², sigma_omega²)``, the same at every step (computed once, read-only)."""
-        return self._Q
-
-    @cached_property
-    def _Q(self) -> np.ndarray:
-        return _read_only(np.diag([self.sigma_v**2, self.sigma_omega**2]))
+    @property
+    def control_sigmas(self) -> tuple[float, float]:
+        return self.sigma_v, self.sigma_omega
 
 
 @dataclass(frozen=True)
@@ -187,17 +181,10 @@ class TurnThenMoveModel(MotionModel):
         _require_nonnegative("TurnThenMoveModel", sigma_v=self.sigma_v, sigma_omega=self.sigma_omega)
 
     def predict(self, pose, u, dt):
-        x, y, theta = pose
-        d, a = u[0] * dt, u[1] * dt
-        c = theta + a
-        return np.array([x + d * math.cos(c), y + d * math.sin(c), wrap_angle(c)])
+        return self.propagate(pose, u, dt)[0]
 
     def jacobians(self, pose, u, dt):
-        d, c = u[0] * dt, pose[2] + u[1] * dt
-        cc, sc = math.cos(c), math.sin(c)
-        G = np.array([[1.0, 0.0, -d * sc], [0.0, 1.0, d * cc], [0.0, 0.0, 1.0]])
-        V = np.array([[dt * cc, -d * dt * sc], [dt * sc, d * dt * cc], [0.0, dt]])
-        return G, V
+        return self.propagate(pose, u, dt)[1:]
 
     def propagate(self, pose, u, dt):
         x, y, theta = np.asarray(pose, dtype=float).tolist()[:3]  # Python floats: cheaper scalar arithmetic
@@ -208,13 +195,9 @@ class TurnThenMoveModel(MotionModel):
         V = np.array([[dt * cc, -d * dt * sc], [dt * sc, d * dt * cc], [0.0, dt]])
         return pose_next, G, V
 
-    def noise_cov(self, u, dt):
-        """``diag(sigma_v², sigma_omega²)``, the same at every step (computed once, read-only)."""
-        return self._Q
-
-    @cached_property
-    def _Q(self) -> np.ndarray:
-        return _read_only(np.diag([self.sigma_v**2, self.sigma_omega**2]))
+    @property
+    def control_sigmas(self) -> tuple[float, float]:
+        return self.sigma_v, self.sigma_omega
 
 
 @dataclass(frozen=True)
@@ -266,13 +249,9 @@ class CarModel(MotionModel):
         )
         return G, V
 
-    def noise_cov(self, u, dt):
-        """``diag(sigma_v², sigma_steer²)``, the same at every step (computed once, read-only)."""
-        return self._Q
-
-    @cached_property
-    def _Q(self) -> np.ndarray:
-        return _read_only(np.diag([self.sigma_v**2, self.sigma_steer**2]))
+    @property
+    def control_sigmas(self) -> tuple[float, float]:
+        return self.sigma_v, self.sigma_steer
 
 
 @dataclass(frozen=True)
@@ -360,13 +339,9 @@ class AckermannLaserModel(MotionModel):
         V = dt * np.vstack([dvc * c - dw * (a * s + b * c), dvc * s + dw * (a * c - b * s), dw])
         return G, V
 
-    def noise_cov(self, u, dt):
-        """``diag(sigma_v², sigma_steer²)``, the same at every step (computed once, read-only)."""
-        return self._Q
-
-    @cached_property
-    def _Q(self) -> np.ndarray:
-        return _read_only(np.diag([self.sigma_v**2, self.sigma_steer**2]))
+    @property
+    def control_sigmas(self) -> tuple[float, float]:
+        return self.sigma_v, self.sigma_steer
 
 
 @dataclass(frozen=True)

@@ -148,9 +148,13 @@ class IncrementalGraph:
         params.setMaxIterations(max_iterations)
         params.setRelativeErrorTol(1e-6)  # from the incremental solution, a polish: 1e-10 cost 3 more iterations at 10k landmarks
         held: list[gtsam.Values] = []  # the optimizer's current values, held from Python (see hold_linearization_point)
-        params.iterationHook = lambda iteration, error_before, error_after: held.__setitem__(slice(None), [optimizer.values()])
+
+        def hold(iteration: int, error_before: float, error_after: float) -> None:
+            held[:] = [optimizer.values()]
+
+        params.iterationHook = hold
         optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate, params)
-        held.append(optimizer.values())
+        hold(0, 0.0, 0.0)
         initial_error = self.graph.error(self.estimate)
         self._estimate = optimizer.optimize()
         return {"initial_error": initial_error, "final_error": self.graph.error(self.estimate),
