@@ -1,6 +1,7 @@
-"""The variance factor of consecutive submaps' disagreement (estimators/submap/calibration.py):
-the truncated maximum-likelihood fit against samples of known scale, and the estimator on a
-simulated world whose stated sensor noise is right or too small."""
+"""The variance factors of estimators/submap/calibration.py: the truncated maximum-likelihood fit
+against samples of known scale; the consecutive submaps' factor on a simulated world whose stated
+sensor noise is right or too small; the relative-pose priors' factor on one whose stated odometry
+noise is right or too small."""
 
 import dataclasses
 
@@ -16,18 +17,21 @@ from submap_slam.runner import run
 GATE = chi2.ppf(0.999, 2)
 
 
+@pytest.mark.parametrize("dof", [2, 3])
 @pytest.mark.parametrize("scale", [0.25, 1.0, 10.0])
-def test_the_truncated_fit_recovers_the_scale_of_gated_samples(scale):
-    """Samples of s·χ²₂ kept only below the stated 0.999 gate: at s = 10 half of them are cut,
-    and their plain mean / 2 says 2.9; the truncated fit says 10 within its standard error."""
-    rng = np.random.default_rng(int(scale * 100))
-    d2 = scale * rng.chisquare(2, 4000)
-    kept = d2[d2 <= GATE]
-    estimate = fit_truncated_scale(kept, np.full(len(kept), GATE))
+def test_the_truncated_fit_recovers_the_scale_of_gated_samples(scale, dof):
+    """Samples of s·χ²_dof kept only below the stated 0.999 gate: at s = 10 more than half of
+    them are cut, and their plain mean / dof says under 4; the truncated fit says 10 within its
+    standard error (2 dof: consecutive pairings; 3 dof: loop closures against their prior)."""
+    rng = np.random.default_rng(int(scale * 100) + dof)
+    gate = chi2.ppf(0.999, dof)
+    d2 = scale * rng.chisquare(dof, 4000)
+    kept = d2[d2 <= gate]
+    estimate = fit_truncated_scale(kept, np.full(len(kept), gate), dof)
     tolerance = 4.0 / np.sqrt(len(kept)) + (0.1 if scale > 1 else 0.0)  # the cut samples carry less
     assert abs(estimate / scale - 1.0) < tolerance
     if scale == 10.0:
-        assert np.mean(kept) / 2 < 0.4 * scale  # what an untruncated estimate would say
+        assert np.mean(kept) / dof < 0.4 * scale  # what an untruncated estimate would say
 
 
 def test_the_scale_is_one_until_enough_pairs_and_follows_the_gates_in_force():
@@ -84,3 +88,53 @@ def test_stated_noise_too_small_is_measured_and_the_consecutive_gate_widens():
     _, stated = _scale_and_matches(world, calibrate=False)
     assert scale > 2.0
     assert calibrated > stated
+
+
+def _odometry_stated(world, factor: float):
+    motion = dataclasses.replace(world.motion, sigma_v=world.motion.sigma_v * factor,
+                                 sigma_steer=world.motion.sigma_steer * factor)
+    return dataclasses.replace(world, motion=motion)
+
+
+def _prior_scale(world, calibrate: bool):
+    matchers = []
+    original = submap_estimator.SubmapMatcher
+
+    class Recording(original):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            matchers.append(self)
+
+    submap_estimator.SubmapMatcher = Recording
+    try:
+        result = run("submap", world, {
+            "local": {"association": {"mode": "nn"}}, "smooth_paths": False, "covariances": False,
+            "relocalisation": {"enabled": False}, "loop_closure": {"calibrate_prior": calibrate}})
+    finally:
+        submap_estimator.SubmapMatcher = original
+    return matchers[-1], result
+
+
+@pytest.fixture(scope="module")
+def toolbox_two_laps():
+    return simulate(ToolboxWorldConfig(loops=2), seed=3)
+
+
+def test_odometry_stated_too_small_is_measured_in_the_loop_closures_prior(toolbox_two_laps):
+    """Odometry σ stated right, then 1/3 of the truth (the chain's odometry covariance 9× too
+    small). The submaps' end poses are mostly fixed by their landmarks, so the chain is not 9×
+    overconfident, and the fit sees only what the matcher let through under the too-tight
+    prior; still, the fitted factor about doubles (measured 0.66 → 1.26; the prior in use is
+    never narrowed, so it is 1.0 → 1.26)."""
+    right, _ = _prior_scale(toolbox_two_laps, calibrate=True)
+    small, _ = _prior_scale(_odometry_stated(toolbox_two_laps, 1 / 3), calibrate=True)
+    for matcher in (right, small):
+        assert len(matcher.prior_fit) >= matcher.prior_fit.min_pairs  # the fit is in force
+        assert matcher.prior_scale == max(1.0, matcher.prior_fit.scale)  # the prior is only ever widened
+    assert 0.3 < right.prior_fit.scale < 2.0
+    assert small.prior_fit.scale > 1.6 * right.prior_fit.scale
+
+
+def test_without_calibration_the_prior_scale_stays_one(toolbox_two_laps):
+    matcher, _ = _prior_scale(_odometry_stated(toolbox_two_laps, 1 / 3), calibrate=False)
+    assert matcher.prior_scale == 1.0 and len(matcher.prior_fit) > 0

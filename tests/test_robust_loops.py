@@ -24,8 +24,8 @@ def _inject_aliases(monkeypatch, every: int = 3) -> list[int]:
     injected: list[int] = []
     count = [0]
 
-    def aliased(self, old, new, prior, prior_cov):
-        result, info = match(self, old, new, prior, prior_cov)
+    def aliased(self, old, new, prior, prior_cov, search_scale=1.0):
+        result, info = match(self, old, new, prior, prior_cov, search_scale)
         if result is None:
             return result, info
         count[0] += 1

@@ -6,12 +6,17 @@ from collections.abc import Sequence
 from typing import Literal
 
 import gtsam
+import networkx as nx
 import numpy as np
 
 from .covariance import factor_joint_covariances, key_dim
 from .isam2_params import hold_linearization_point, isam2_params
 
 __all__ = ["IncrementalGraph"]
+
+MAX_JOINT_KEYS = 1500
+"""Variables of the largest set whose joint marginal :meth:`IncrementalGraph.pair_covariances`
+asks GTSAM for at once (a dense matrix of their dimension squared: 3000² doubles, 72 MB)."""
 
 
 class IncrementalGraph:
@@ -166,6 +171,40 @@ class IncrementalGraph:
         variable dimensions (the prior on the first base counts as 3 residuals)."""
         residuals = sum(self.graph.at(i).dim() for i in range(self.graph.size()))
         return 2.0 * float(self.graph.error(self.estimate)), int(residuals - self.estimate.dim())
+
+    def pair_covariances(self, key_pairs: Sequence[tuple[int, int]]) -> np.ndarray | None:
+        """Joint marginal covariance ``(k, d_a + d_b, d_a + d_b)`` of each pair of variables
+        ``(a, b)`` at the current estimate, of any two variables (not only of one factor's);
+        ``None``, with a warning recorded, when the graph is too ill-conditioned to factorise.
+
+        The pairs are grouped into the connected sets of variables they form; a set of at most
+        :data:`MAX_JOINT_KEYS` variables is one GTSAM ``jointMarginalCovariance`` (one
+        elimination with those variables last, then a dense inverse), a larger one is asked pair
+        by pair (about 2 ms a pair on a 600-landmark map, against 2 ms for the whole set)."""
+        if not key_pairs:
+            return np.zeros((0, 0, 0))
+        links = nx.Graph()
+        links.add_edges_from(key_pairs)
+        groups = [(sorted(component), []) for component in nx.connected_components(links)]
+        group_of = {key: g for g, (keys, _) in enumerate(groups) for key in keys}
+        for n, (a, _) in enumerate(key_pairs):
+            groups[group_of[a]][1].append(n)
+        blocks: list[np.ndarray | None] = [None] * len(key_pairs)
+        try:
+            marginals = gtsam.Marginals(self.graph, self.estimate)
+            for keys, pairs in groups:
+                if len(keys) <= MAX_JOINT_KEYS:
+                    joint = marginals.jointMarginalCovariance(gtsam.KeyVector(keys))
+                    for n in pairs:
+                        a, b = key_pairs[n]
+                        blocks[n] = np.block([[joint.at(a, a), joint.at(a, b)], [joint.at(b, a), joint.at(b, b)]])
+                else:
+                    for n in pairs:
+                        blocks[n] = marginals.jointMarginalCovariance(gtsam.KeyVector(list(key_pairs[n]))).fullMatrix()
+        except RuntimeError as e:
+            self.warnings.append(f"pair covariances unavailable, the graph is ill-conditioned: {str(e).strip().splitlines()[0]}")
+            return None
+        return np.array(blocks)
 
     def joint_covariances(self, key_sets: Sequence[Sequence[int]]) -> list[np.ndarray] | None:
         """Joint marginal covariance of each key set (each the keys of one factor) at the current

@@ -161,6 +161,12 @@ class FusionStrategy(ABC):
         """Global landmarks ``g_new`` and ``g_old`` are one object. ``False``: it could not be
         expressed in the graph (the estimator then keeps them apart)."""
 
+    def landmark_difference_covariances(self, pairs: np.ndarray) -> np.ndarray | None:
+        """``(k, 2, 2)`` covariance of ``L_a − L_b`` for global landmark pairs ``(k, 2)`` at the
+        current estimate, cross-covariance included; ``None`` when the strategy has no landmark
+        variables or the graph cannot be factorised."""
+        return None
+
     def move(self, correction: np.ndarray, bases: Iterable[int], landmark_ids: Iterable[int]) -> None:
         """Move a piece of map rigidly by ``correction`` ``(3,)`` (world frame, ``x ↦ correction ⊕ x``):
         the bases ``bases`` and whichever of the landmarks ``landmark_ids`` are variables. The move
@@ -280,6 +286,14 @@ class JointFusion(FusionStrategy):
             return False
         self.graph.add(landmark_equality_factor(landmark_key(g_old), landmark_key(g_new), EQUALITY_SIGMA))
         return True
+
+    def landmark_difference_covariances(self, pairs):
+        if len(pairs) == 0:
+            return np.zeros((0, 2, 2))
+        joint = self.graph.pair_covariances([(landmark_key(int(a)), landmark_key(int(b))) for a, b in pairs])
+        if joint is None:
+            return None
+        return joint[:, :2, :2] + joint[:, 2:, 2:] - joint[:, :2, 2:] - joint[:, 2:, :2]
 
     def _moved_landmarks(self, correction, landmark_ids):
         moved = {}

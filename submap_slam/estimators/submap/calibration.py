@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+from scipy.stats import chi2
 
 __all__ = ["DisagreementScale"]
 
@@ -33,16 +34,20 @@ _LOG_SCALE_BOUNDS = (math.log(1e-2), math.log(1e2))  # search interval of the 1-
 
 
 class DisagreementScale:
-    """The variance factor ``s`` of the submaps' covariances, from consecutive pairings.
+    """A variance factor ``s``: the actual covariance is ``s ×`` the stated one, from the ``d²``
+    (χ²_dof under the stated covariance when it is right) of what a gate accepted: consecutive
+    pairings (2 dof), or loop closures against their relative-pose prior (3 dof).
 
     Args:
-        min_pairs: pairings needed before ``s`` departs from 1 (with ``n`` pairings the
-            relative standard error of ``s`` is about ``1/√n``: 22 % at 20).
+        min_pairs: samples needed before ``s`` departs from 1 (with ``n`` samples the
+            relative standard error of ``s`` is about ``√(2/(n·dof))``: 22 % at 20 of 2 dof).
+        dof: degrees of freedom of one sample.
         max_pairs: the most recent pairings the fit uses (bounds its cost per closure).
     """
 
-    def __init__(self, min_pairs: int = 20, max_pairs: int = 2000):
+    def __init__(self, min_pairs: int = 20, max_pairs: int = 2000, dof: int = 2):
         self.min_pairs = min_pairs
+        self.dof = dof
         self.max_pairs = max_pairs
         self.scale = 1.0
         """The current ``s`` (1 until ``min_pairs`` pairings are in)."""
@@ -62,13 +67,17 @@ class DisagreementScale:
         self._gates.extend([float(gate)] * len(d2))
         del self._d2[: -self.max_pairs], self._gates[: -self.max_pairs]
         if len(self._d2) >= self.min_pairs:
-            self.scale = fit_truncated_scale(np.array(self._d2), np.array(self._gates))
+            self.scale = fit_truncated_scale(np.array(self._d2), np.array(self._gates), self.dof)
 
 
-def fit_truncated_scale(d2: np.ndarray, gates: np.ndarray) -> float:
-    """Maximum-likelihood ``s`` for samples ``d2 (n,)`` of ``s·χ²₂`` each seen only below its
-    ``gates (n,)``: ``−log L = Σ log(2s) + d²/(2s) + log(1 − exp(−g/(2s)))``."""
+def fit_truncated_scale(d2: np.ndarray, gates: np.ndarray, dof: int = 2) -> float:
+    """Maximum-likelihood ``s`` for samples ``d2 (n,)`` of ``s·χ²_dof`` each seen only below its
+    ``gates (n,)``; for ``dof = 2`` (an exponential of mean ``2s``)
+    ``−log L = Σ log(2s) + d²/(2s) + log(1 − exp(−g/(2s)))``."""
     def negative_log_likelihood(log_s: float) -> float:
+        if dof != 2:
+            scale = math.exp(log_s)
+            return float(-np.sum(chi2.logpdf(d2 / scale, dof) - log_s - chi2.logcdf(gates / scale, dof)))
         mean = 2.0 * math.exp(log_s)
         return float(np.sum(math.log(mean) + d2 / mean + np.log(-np.expm1(-gates / mean))))
 

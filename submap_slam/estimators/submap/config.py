@@ -52,6 +52,16 @@ class LoopClosureConfig(BaseModel):
             consecutive pairings at ``s ×`` the ``consecutive_confidence`` quantile. Off: ``s = 1``.
         scale_min_pairs: consecutive pairings before ``s`` departs from 1 (relative standard
             error about ``1/√n``: 22 % at 20).
+        calibrate_prior: estimate the same way a variance factor ``s_p`` of the relative-pose
+            priors composed along the submap graph, from the fused loop closures' disagreement
+            with their priors (``d²`` as ``s_p·χ²₃`` truncated at the prior-agreement gate), and
+            search candidates and match under ``max(1, s_p) ×`` the prior's covariance. Odometry
+            errors correlated over time (real wheels) make a long chain's covariance too small
+            (MRCLAM robot 1: the true relative poses of the loop candidates at a median d² of 12,
+            χ²₃'s is 2.4). The agreement test itself keeps the graph's covariance: widened, it
+            let a grid shifted by a lattice step through, and the closures so let in widened it
+            further (random world 29: 0.92 → 54× the batch ATE). Fitted after as many closures
+            as give ``s_p`` the precision of ``scale_min_pairs`` pairings. Off: ``s_p = 1``.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -71,6 +81,7 @@ class LoopClosureConfig(BaseModel):
     prior_agreement_confidence: float = Field(1 - 1e-6, gt=0, lt=1)
     calibrate_scale: bool = True
     scale_min_pairs: int = Field(20, ge=1)
+    calibrate_prior: bool = True
 
     @property
     def min_matched(self) -> int:
@@ -113,6 +124,15 @@ class SubmapConfig(BaseModel):
             their difference passes χ²₂ at this confidence (:meth:`.local.LocalMap._merge_duplicates`).
             Wide, because a pair never seen together is rarely two objects, and filters run
             overconfident (I-SLSJF 8240: the true duplicate pairs have a median d² of 22).
+        merge_duplicates: in ``finalize`` (unknown association, ``joint`` fusion, with
+            ``covariances``), merge global landmarks that are one object: their difference passes
+            χ²₂ at ``duplicate_confidence`` under the joint marginal of the pair, no submap holds
+            both and each is compatible with no third (:mod:`.duplicates`); the graph is then
+            solved again, up to ``MAX_MERGE_PASSES`` times while merges are found.
+        duplicate_confidence: that test's confidence: the consecutive pairing gate's, 0.999,
+            not the wide ``merge_confidence``. Two landmarks of one submap that no scan saw
+            together are rarely two objects; two landmarks of different submaps often are
+            (random world 4: at 1 − 10⁻⁶ two of 19 merges joined two objects, at 0.999 none of 18).
         loop_closure: association between submaps.
         relocalisation: noticing a kidnap and putting the map back together
             (:mod:`~submap_slam.estimators.submap.relocalisation`; unknown association only).
@@ -132,6 +152,8 @@ class SubmapConfig(BaseModel):
     covariances: bool = True
     smooth_paths: bool = True
     merge_confidence: float = Field(1 - 1e-6, gt=0, lt=1)
+    merge_duplicates: bool = True
+    duplicate_confidence: float = Field(0.999, gt=0, lt=1)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     relocalisation: RelocalisationConfig = Field(default_factory=RelocalisationConfig)
 

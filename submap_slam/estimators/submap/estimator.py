@@ -20,6 +20,7 @@ from collections import Counter
 from typing import ClassVar
 
 import numpy as np
+from scipy.stats import chi2
 
 from ...fusion.smoothing import SmoothedSubmap
 from ...fusion.strategies import GlobalCovariances, make_fusion
@@ -28,12 +29,17 @@ from ...stream import Step
 from ..base import Estimator, EstimatorSetup, LandmarkMap
 from ..registry import register
 from .config import SubmapConfig
+from .duplicates import duplicate_pairs
 from .local import LocalMap
 from .matching import SubmapMatcher
 from .record import Submap
 from .relocalisation import LostDetector, UnanchoredPieces
 
 __all__ = ["SubmapEstimator"]
+
+MAX_MERGE_PASSES = 3
+"""Global duplicate merges in ``finalize``: at most this many rounds of merging and solving
+(each solve tightens the estimates, so a second round can find more)."""
 
 
 @register
@@ -125,6 +131,11 @@ class SubmapEstimator(Estimator):
         self.batch_stats = self.fusion.solve(self.config.final_batch)
         if self.config.covariances:
             self._covariances = self.fusion.covariances()
+            for _ in range(MAX_MERGE_PASSES if self.config.merge_duplicates and not self.known else 0):
+                if self._covariances is None or not self._covariances.landmarks or not self._merge_duplicates():
+                    break
+                self.batch_stats = self.fusion.solve(self.config.final_batch)
+                self._covariances = self.fusion.covariances()
             if self._covariances is None:
                 warnings.warn(f"submap SLAM: {self.fusion.warnings[-1]}; base covariances are composed along the "
                               "submap graph instead, landmark covariances are not available", RuntimeWarning, stacklevel=2)
@@ -133,6 +144,22 @@ class SubmapEstimator(Estimator):
             elif self.config.smooth_paths:
                 self._smoothed = [self._smooth(s, joint) for s, joint in zip(self.submaps, self._covariances.joints)]
         self.timing["finalize"] = time.perf_counter() - t0
+
+    def _merge_duplicates(self) -> int:
+        """Merge the global landmarks the solved graph shows to be one object (:mod:`.duplicates`); how many pairs."""
+        canonical, global_of = self.matching.canonical, self.matching.global_of
+        holders: dict[int, set[int]] = {}
+        for submap in self.submaps:
+            for label in submap.labels.tolist():
+                holders.setdefault(canonical(global_of[label]), set()).add(submap.index)
+        gids, xy, covs = self.fusion.landmark_map(canonical, self._covariances, None)
+        pairs = duplicate_pairs(gids, xy, covs, lambda a, b: bool(holders[a] & holders[b]),
+                                self.fusion.landmark_difference_covariances,
+                                float(chi2.ppf(self.config.duplicate_confidence, 2)))
+        for a, b in pairs.tolist():
+            self.matching.merge(max(a, b), min(a, b))
+        self.counts["final_merges"] += len(pairs)
+        return len(pairs)
 
     def _smooth(self, submap: Submap, joint_cov: np.ndarray) -> SmoothedSubmap:
         """The submap's path and landmarks re-solved given all other submaps (``joint_cov``: the

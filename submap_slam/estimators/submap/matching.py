@@ -21,6 +21,7 @@ is matched without a prior, and a closure found so moves the unanchored piece of
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -88,6 +89,8 @@ class SubmapMatcher:
         self.consistency = PairwiseConsistency(float(chi2.ppf(self.lc.pcm_confidence, 3)), self.lc.pcm_window)
         self.disagreement = DisagreementScale(self.lc.scale_min_pairs)
         """The variance factor of consecutive submaps' disagreement (:mod:`.calibration`)."""
+        self.prior_fit = DisagreementScale(math.ceil(2 * self.lc.scale_min_pairs / 3), dof=3)
+        """The variance factor of the relative-pose priors, from the fused closures' disagreement with them."""
         self.clique_sizes: list[int] = []
         self._footprints: list[tuple[np.ndarray, float]] = []  # per submap: landmark centre (base frame), radius
 
@@ -95,6 +98,14 @@ class SubmapMatcher:
     def scale(self) -> float:
         """The factor applied to the stated covariances in the consecutive submaps' gate."""
         return self.disagreement.scale if self.lc.calibrate_scale else 1.0
+
+    @property
+    def prior_scale(self) -> float:
+        """The factor applied to the relative-pose priors' covariances (``calibrate_prior``), at
+        least 1: the closures the fit sees are those the prior's own gates let the matcher find,
+        so a fit below 1 says the gates select, not that the graph is underconfident (narrowing
+        them lost a correct closure of random world 2: 0.06 → 0.29 m)."""
+        return max(1.0, self.prior_fit.scale) if self.lc.calibrate_prior else 1.0
 
     def canonical(self, g: int) -> int:
         """The global id ``g`` was merged into (``g`` itself if none)."""
@@ -221,9 +232,10 @@ class SubmapMatcher:
 
     # ----------------------------------------------------------------- loop closures
     def _candidates(self, submap: Submap, submaps: Sequence[Submap]) -> list[tuple[int, np.ndarray]]:
-        """Older submaps (not the previous one) whose footprints may overlap the new one's, each
-        with the covariance ``(3, 3)`` of the new base in its frame, in index order. One with
-        fewer landmarks than the matcher needs is kept: it may be matched with its neighbours
+        """Older submaps (not the previous one) whose footprints may overlap the new one's within
+        the graph's relative-pose covariance times :attr:`prior_scale`, each with the graph's
+        covariance ``(3, 3)`` of the new base in its frame, in index order. One with fewer
+        landmarks than the matcher needs is kept: it may be matched with its neighbours
         (:meth:`_regions`)."""
         j = submap.index
         if j < 2 or len(submap.labels) < self.lc.min_matched:
@@ -237,7 +249,7 @@ class SubmapMatcher:
                 continue
             mean, cov = priors[i]  # pose of B_i in B_j's frame
             J_a, _ = compose_jacobians(mean, np.array([*centre_i, 0.0]))
-            spread = J_a[:2] @ cov @ J_a[:2].T
+            spread = J_a[:2] @ cov @ J_a[:2].T * self.prior_scale
             sigma = float(np.sqrt(np.linalg.eigvalsh(spread)[-1]))
             gap = np.hypot(*(transform_points(mean, centre_i) - centre_j)) - radius_i - radius_j
             if gap <= self.lc.candidate_sigmas * sigma:
@@ -328,6 +340,8 @@ class SubmapMatcher:
             prior = compose(inverse(self.fusion.base(i)), base_j)
             blind = self._blind(prior_cov)
             match, info = self.match(old, submap, None if blind else prior, prior_cov)
+            if match is None and not blind and self.prior_scale > 1:  # under the calibrated prior
+                match, info = self.match(old, submap, prior, prior_cov, self.prior_scale)
             if match is None:
                 self.counts["loop_rejected"] += 1
                 self.counts[f"loop_rejected: {info.get('reason', 'unknown')}"] += 1
@@ -338,6 +352,8 @@ class SubmapMatcher:
                 self.counts["loop_rejected: inconsistent with other closures (PCM)"] += 1
                 continue
             self.counts["loop_accepted"] += 1
+            if "prior_d2" in info:
+                self.prior_fit.add(np.array([info["prior_d2"]]), self._agreement_gate())
             if blind:
                 if self.pieces.place(i, j, match.transform, self.fusion, self.next_global):
                     self.counts["relocalisations"] += 1
@@ -351,14 +367,16 @@ class SubmapMatcher:
                     gids[b] = g
                     used.add(g)
                 elif gids[b] >= 0 and self.canonical(gids[b]) != g:
-                    self._merge(self.canonical(gids[b]), g)
+                    self.merge(self.canonical(gids[b]), g)
 
-    def match(self, old: "Submap | RegionMap", new: Submap, prior: np.ndarray | None, prior_cov: np.ndarray):
+    def match(self, old: "Submap | RegionMap", new: Submap, prior: np.ndarray | None, prior_cov: np.ndarray,
+              search_scale: float = 1.0):
         """The configured matcher on two submaps' landmarks: ``(MapMatch or None, info)``.
 
         ``prior``: ``(3,)`` ``new``'s base in ``old``'s frame, with covariance ``prior_cov``
-        ``(3, 3)``; ``None``: unknown, CCDA without a prior whatever the matcher. A match under
-        a prior must agree with it; one of a :class:`RegionMap` of several submaps must also be
+        ``(3, 3)``; ``None``: unknown, CCDA without a prior whatever the matcher. The matcher
+        gates under ``search_scale × prior_cov``. A match under a prior must agree with it
+        (under ``prior_cov`` itself); one of a :class:`RegionMap` of several submaps must also be
         significant: :func:`~submap_slam.association.ccda.false_alarms` (chance matches of as
         many pairings, the graph's edges as the hypotheses) at most ``ccda.max_false_alarms``.
         """
@@ -367,12 +385,14 @@ class SubmapMatcher:
         if prior is None:
             return match_maps(*args, lc.ccda)
         if lc.matcher == "jcbb":
-            match, info = jcbb_match_maps(*args, lc.jcbb, prior=prior, prior_cov=prior_cov)
+            match, info = jcbb_match_maps(*args, lc.jcbb, prior=prior, prior_cov=search_scale * prior_cov)
         else:
-            match, info = match_maps(*args, lc.ccda, prior=prior, prior_cov=prior_cov)
+            match, info = match_maps(*args, lc.ccda, prior=prior, prior_cov=search_scale * prior_cov)
         if match is not None:
+            # under the graph's own covariance: a wider prior let grids shifted by one lattice
+            # step through (and widened itself with the closures it let in)
             info["prior_d2"] = d2 = prior_disagreement(match.transform, match.covariance, prior, prior_cov)
-            if d2 > chi2.ppf(lc.prior_agreement_confidence, 3):
+            if d2 > self._agreement_gate():
                 return None, {**info, "reason": "disagrees with the relative-pose prior"}
             if isinstance(old, RegionMap) and len(old.members) > 1 and lc.ccda.max_false_alarms is not None:
                 # pairings gathered from several small submaps: held to the a-contrario bound
@@ -384,7 +404,11 @@ class SubmapMatcher:
                     return None, {**info, "reason": REASON_REGION_NOT_SIGNIFICANT}
         return match, info
 
-    def _merge(self, g_new: int, g_old: int) -> None:
+    def _agreement_gate(self) -> float:
+        """The χ²₃ gate of a match's transform against its prior."""
+        return float(chi2.ppf(self.lc.prior_agreement_confidence, 3))
+
+    def merge(self, g_new: int, g_old: int) -> None:
         """Two existing global landmarks are one object: one id from now on, if the fusion strategy can express it."""
         if not self.fusion.merge_landmarks(g_new, g_old):
             self.counts["landmark_conflicts"] += 1
