@@ -54,7 +54,8 @@ def _toolbox(sensor_sigma_factor: float):
     return dataclasses.replace(world, sensor=stated)
 
 
-def _scale_and_matches(world, calibrate: bool):
+def _run_keeping_the_matcher(world, config: dict):
+    """Run submap nn with ``config`` and return the run's matcher and result."""
     matchers = []
     original = submap_estimator.SubmapMatcher
 
@@ -65,14 +66,19 @@ def _scale_and_matches(world, calibrate: bool):
 
     submap_estimator.SubmapMatcher = Recording
     try:
-        # only the consecutive matching is under test: no refinement, loop closure or final solve
-        result = run("submap", world, {
-            "local": {"association": {"mode": "nn"}}, "smooth_paths": False, "covariances": False,
-            "refine_submaps": False, "final_batch": False, "relocalisation": {"enabled": False},
-            "loop_closure": {"calibrate_scale": calibrate, "enabled": False}})
+        result = run("submap", world, {"local": {"association": {"mode": "nn"}}, "smooth_paths": False,
+                                       "covariances": False, "relocalisation": {"enabled": False}, **config})
     finally:
         submap_estimator.SubmapMatcher = original
-    return matchers[-1].disagreement.scale, result.diagnostics["consecutive_matches"]
+    return matchers[-1], result
+
+
+def _scale_and_matches(world, calibrate: bool):
+    # only the consecutive matching is under test: no refinement, loop closure or final solve
+    matcher, result = _run_keeping_the_matcher(world, {
+        "refine_submaps": False, "final_batch": False,
+        "loop_closure": {"calibrate_scale": calibrate, "enabled": False}})
+    return matcher.disagreement.scale, result.diagnostics["consecutive_matches"]
 
 
 def test_stated_noise_that_is_right_gives_a_scale_near_one():
@@ -97,22 +103,7 @@ def _odometry_stated(world, factor: float):
 
 
 def _prior_scale(world, calibrate: bool):
-    matchers = []
-    original = submap_estimator.SubmapMatcher
-
-    class Recording(original):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            matchers.append(self)
-
-    submap_estimator.SubmapMatcher = Recording
-    try:
-        result = run("submap", world, {
-            "local": {"association": {"mode": "nn"}}, "smooth_paths": False, "covariances": False,
-            "relocalisation": {"enabled": False}, "loop_closure": {"calibrate_prior": calibrate}})
-    finally:
-        submap_estimator.SubmapMatcher = original
-    return matchers[-1], result
+    return _run_keeping_the_matcher(world, {"loop_closure": {"calibrate_prior": calibrate}})
 
 
 @pytest.fixture(scope="module")
