@@ -55,7 +55,8 @@ class LoopClosureConfig(BaseModel):
         calibrate_prior: estimate the same way a variance factor ``s_p`` of the relative-pose
             priors composed along the submap graph, from the fused loop closures' disagreement
             with their priors (``d²`` as ``s_p·χ²₃`` truncated at the prior-agreement gate), and
-            search candidates and match under ``max(1, s_p) ×`` the prior's covariance. Odometry
+            search candidates under ``max(1, s_p) ×`` the prior's covariance, and match a
+            candidate in which the graph's prior left too few consistent pairings again under it. Odometry
             errors correlated over time (real wheels) make a long chain's covariance too small
             (MRCLAM robot 1: the true relative poses of the loop candidates at a median d² of 12,
             χ²₃'s is 2.4). The agreement test itself keeps the graph's covariance: widened, it

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from ...association.ccda import false_alarms, fit_se2, match_maps
+from ...association.ccda import REASON_TOO_FEW, false_alarms, fit_se2, match_maps
 from ...association.jcbb import jcbb_match_maps
 from ...association.pcm import LoopClosureHypothesis, PairwiseConsistency, SubmapChain
 from ...fusion.strategies import FusionStrategy
@@ -340,7 +340,9 @@ class SubmapMatcher:
             prior = compose(inverse(self.fusion.base(i)), base_j)
             blind = self._blind(prior_cov)
             match, info = self.match(old, submap, None if blind else prior, prior_cov)
-            if match is None and not blind and self.prior_scale > 1:  # under the calibrated prior
+            if match is None and not blind and self.prior_scale > 1 and info.get("reason") == REASON_TOO_FEW:
+                # the gate may have cut true pairings: again under the calibrated prior (not when
+                # a clique was found and failed a later test: DLR 3.54 → 5.72 m from the batch)
                 match, info = self.match(old, submap, prior, prior_cov, self.prior_scale)
             if match is None:
                 self.counts["loop_rejected"] += 1
