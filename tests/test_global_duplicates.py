@@ -129,8 +129,7 @@ def test_the_pairs_difference_covariances_are_the_joint_marginals(monkeypatch):
     estimator = make_estimator("submap", EstimatorSetup.from_dataset(world),
                                {"local": {"association": {"mode": "nn"}}, "merge_duplicates": False})
     run(estimator, world)
-    gids = np.array(sorted(estimator.matching.canonical(g) for g in set(estimator.matching.global_of.values())))
-    gids = np.unique(gids)
+    gids, _, marginal = estimator.fusion.landmark_map(estimator.matching.canonical, estimator.fusion.covariances(), None)
     rng = np.random.default_rng(0)
     pairs = np.array([sorted(rng.choice(gids, 2, replace=False)) for _ in range(15)])
     grouped = estimator.fusion.landmark_difference_covariances(pairs)
@@ -139,7 +138,6 @@ def test_the_pairs_difference_covariances_are_the_joint_marginals(monkeypatch):
     np.testing.assert_allclose(grouped, alone, rtol=0, atol=1e-7 * np.abs(alone).max())  # two eliminations, one round-off
     assert np.all(np.linalg.eigvalsh(grouped) > 0)
     # against the marginals: Var(a − b) = Σa + Σb − 2 Cab, so it differs from Σa + Σb
-    _, _, marginal = estimator.fusion.landmark_map(estimator.matching.canonical, estimator.fusion.covariances(), None)
-    row = {int(g): k for k, g in enumerate(estimator.fusion.landmark_map(estimator.matching.canonical, None, None)[0])}
+    row = {int(g): k for k, g in enumerate(gids)}
     independent = np.array([marginal[row[a]] + marginal[row[b]] for a, b in pairs.tolist()])
     assert np.max(np.abs(grouped - independent)) > 1e-3 * np.max(np.abs(independent))

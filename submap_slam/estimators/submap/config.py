@@ -54,10 +54,10 @@ class LoopClosureConfig(BaseModel):
             error about ``1/√n``: 22 % at 20).
         calibrate_prior: estimate the same way a variance factor ``s_p`` of the relative-pose
             priors composed along the submap graph, from the fused loop closures' disagreement
-            with their priors (``d²`` as ``s_p·χ²₃`` truncated at the prior-agreement gate), and
-            search candidates under ``max(1, s_p) ×`` the prior's covariance, and match a
-            candidate in which the graph's prior left too few consistent pairings again under it. Odometry
-            errors correlated over time (real wheels) make a long chain's covariance too small
+            with their priors (``d²`` as ``s_p·χ²₃`` truncated at the prior-agreement gate);
+            candidates are searched under ``max(1, s_p) ×`` the prior's covariance, and one in
+            which the graph's prior left too few consistent pairings is matched again under it.
+            Odometry errors correlated over time (real wheels) make a long chain's covariance too small
             (MRCLAM robot 1: the true relative poses of the loop candidates at a median d² of 12,
             χ²₃'s is 2.4). The agreement test itself keeps the graph's covariance: widened, it
             let a grid shifted by a lattice step through, and the closures so let in widened it

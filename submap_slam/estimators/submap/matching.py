@@ -91,6 +91,8 @@ class SubmapMatcher:
         """The variance factor of consecutive submaps' disagreement (:mod:`.calibration`)."""
         self.prior_fit = DisagreementScale(math.ceil(2 * self.lc.scale_min_pairs / 3), dof=3)
         """The variance factor of the relative-pose priors, from the fused closures' disagreement with them."""
+        self.agreement_gate = float(chi2.ppf(self.lc.prior_agreement_confidence, 3))
+        """The χ²₃ gate of a match's transform against its prior (under the graph's covariance)."""
         self.clique_sizes: list[int] = []
         self._footprints: list[tuple[np.ndarray, float]] = []  # per submap: landmark centre (base frame), radius
 
@@ -355,7 +357,7 @@ class SubmapMatcher:
                 continue
             self.counts["loop_accepted"] += 1
             if "prior_d2" in info:
-                self.prior_fit.add(np.array([info["prior_d2"]]), self._agreement_gate())
+                self.prior_fit.add(np.array([info["prior_d2"]]), self.agreement_gate)
             if blind:
                 if self.pieces.place(i, j, match.transform, self.fusion, self.next_global):
                     self.counts["relocalisations"] += 1
@@ -394,7 +396,7 @@ class SubmapMatcher:
             # under the graph's own covariance: a wider prior let grids shifted by one lattice
             # step through (and widened itself with the closures it let in)
             info["prior_d2"] = d2 = prior_disagreement(match.transform, match.covariance, prior, prior_cov)
-            if d2 > self._agreement_gate():
+            if d2 > self.agreement_gate:
                 return None, {**info, "reason": "disagrees with the relative-pose prior"}
             if isinstance(old, RegionMap) and len(old.members) > 1 and lc.ccda.max_false_alarms is not None:
                 # pairings gathered from several small submaps: held to the a-contrario bound
@@ -405,10 +407,6 @@ class SubmapMatcher:
                 if alarms > lc.ccda.max_false_alarms:
                     return None, {**info, "reason": REASON_REGION_NOT_SIGNIFICANT}
         return match, info
-
-    def _agreement_gate(self) -> float:
-        """The χ²₃ gate of a match's transform against its prior."""
-        return float(chi2.ppf(self.lc.prior_agreement_confidence, 3))
 
     def merge(self, g_new: int, g_old: int) -> None:
         """Two existing global landmarks are one object: one id from now on, if the fusion strategy can express it."""
