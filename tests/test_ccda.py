@@ -11,6 +11,7 @@ from pydantic import ValidationError
 from scipy.stats import chi2
 
 from submap_slam.association.ccda import (
+    REASON_AMBIGUOUS,
     REASON_JOINT,
     REASON_MIRROR,
     REASON_TOO_FEW,
@@ -409,3 +410,29 @@ def test_heading_test_cuts_true_edges_at_its_stated_rate():
         cut += int((~adj & off_diagonal).sum())
         total += int(off_diagonal.sum())
     assert 0.08 < cut / total < 0.12
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_layout_repeated_under_a_wide_prior_is_ambiguous(seed):
+    """Map A holds one random pattern of 8 landmarks twice, 12 m apart; map B sees the pattern
+    once. Under a prior wider than the repeat both copies give a match of 8 pairings (7 when the
+    99 % distance test cuts one of a copy's edges): CCDA has no ground to choose and rejects. With the second copy gone the same match is accepted, and
+    with it shifted by 12 m again (a prior that covers only one copy) too."""
+    rng = np.random.default_rng(300 + seed)
+    pattern = spaced_points(rng, 8, 8.0)
+    truth = np.concatenate([pattern, pattern + [12.0, 0.0]])
+    T = np.array([3.0, -2.0, 0.4])
+    covs = np.tile(np.eye(2) * 0.05**2, (len(truth), 1, 1))
+    pa = noisy(rng, truth, covs)
+    pb = noisy(rng, transform_points(inverse(T), pattern), covs[:8])
+    wide = np.diag([15.0**2, 15.0**2, np.radians(3.0) ** 2])
+    match, diag = match_maps(pa, covs, pb, covs[:8], CCDAConfig(), prior=T + [5.0, 0.0, 0.0], prior_cov=wide)
+    assert match is None and diag["reason"] == REASON_AMBIGUOUS and diag["rival_size"] >= 7
+    alone, diag = match_maps(pa[:8], covs[:8], pb, covs[:8], CCDAConfig(), prior=T + [5.0, 0.0, 0.0], prior_cov=wide)
+    assert alone is not None and diag["rival_size"] == 0
+    assert np.hypot(*(alone.transform[:2] - T[:2])) < 0.2
+    narrow, _ = match_maps(pa, covs, pb, covs[:8], CCDAConfig(), prior=T, prior_cov=PRIOR_COV)
+    assert narrow is not None and np.array_equal(narrow.pairs[:, 0], np.arange(8))
+    unchecked, _ = match_maps(pa, covs, pb, covs[:8], CCDAConfig(ambiguity_margin=None), prior=T + [5.0, 0.0, 0.0],
+                              prior_cov=wide)
+    assert unchecked is not None  # without the test one copy is taken, whichever the search met first

@@ -35,6 +35,9 @@ Pipeline of :func:`match_maps`:
    and unambiguous (the 99 % edge test drops about 1 % of the true edges, and the clique loses a
    member for each); a joint-compatibility χ² test, dropping the worst pairing and refitting
    while enough remain.
+7. **Uniqueness**: no rival match about as large (``ambiguity_margin``) among the pairings the
+   accepted transform does not explain: between two equal matches of a repeated layout, the
+   maximum-clique criterion has no choice to make.
 
 Frames: ``transform`` is the pose of B's frame in A's frame, ``p_a ≈ transform_points(transform,
 q_b)``; it is estimated from the landmarks alone (the prior only gates), so it can enter a pose
@@ -78,12 +81,14 @@ __all__ = [
     "REASON_MIRROR",
     "REASON_JOINT",
     "REASON_DEGENERATE",
+    "REASON_AMBIGUOUS",
 ]
 
 REASON_TOO_FEW = "too few consistent pairings"
 REASON_MIRROR = "mirror image"
 REASON_JOINT = "joint compatibility"
 REASON_DEGENERATE = "degenerate geometry"
+REASON_AMBIGUOUS = "ambiguous (another consistent match)"
 
 _CHUNK_ELEMENTS = 1 << 21  # elements per block of the vectorised tables (bounds temporary memory)
 
@@ -154,6 +159,18 @@ class CCDAConfig(BaseModel):
             False``. The search is exponential in the worst case: a dense correspondence graph
             (hundreds of landmarks under a loose prior) could otherwise run for hours.
         max_iterations: Gauss–Newton iterations of the SE(2) fit.
+        ambiguity_margin: a match is accepted only if it is unique: no rival match with at
+            least ``ambiguity_margin`` fewer pairings, among the pairings the accepted transform
+            does not explain, passes the same tests (clique, mirror, joint compatibility). A
+            repeated layout seen under a prior wider than its spacing offers several matches,
+            and the largest is then a toss-up (I-SLSJF 8240, a 3 m lattice of beacons: submaps 0
+            and 99 matched on 8 pairings at χ² 2.3 for 13 dof one lattice step, 4.2 m, from the
+            true relative pose, whose own overlap is 3 landmarks, with a rival of 8; submaps 1
+            and 100 on 7, the true overlap 6). The margin 1 is the noise of a clique's size: the
+            pairwise test at ``confidence`` cuts each true edge with probability
+            ``1 − confidence``, so a true clique of ``m`` loses a member with probability
+            ``1 − confidence^(m(m−1)/2)`` (25 % at m = 8). ``0``: only a rival as large; ``None``:
+            no test.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -171,6 +188,7 @@ class CCDAConfig(BaseModel):
     greedy_seeds: int = Field(16, ge=1)
     max_clique_branches: int = Field(100_000, ge=1)
     max_iterations: int = Field(20, ge=1)
+    ambiguity_margin: int | None = Field(1, ge=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -828,6 +846,36 @@ def _complete(pairs, T, cov, pa, ca, pb, cb, allowed, confidence):
     return np.concatenate([pairs, extra])
 
 
+def _explained(nodes, T, cov, pa, ca, pb, cb, confidence) -> np.ndarray:
+    """``(n,)`` bool: the pairings ``nodes`` ``(n, 2)`` individually compatible with the
+    transform ``T`` (covariance ``cov`` ``(3, 3)`` included) at χ²₂ ``confidence``."""
+    q = pb[nodes[:, 1]]
+    R = rotation(float(T[2]))
+    J = point_transform_jacobians(float(T[2]), q)
+    S = ca[nodes[:, 0]] + R @ cb[nodes[:, 1]] @ R.T + J @ cov @ J.transpose(0, 2, 1)
+    return _quad2(pa[nodes[:, 0]] - transform_points(T, q), S) <= chi2_gate(confidence, 2)
+
+
+def _rival_match(nodes, adj, T, cov, pa, ca, pb, cb, config: "CCDAConfig", size: int, min_clique: int) -> int:
+    """Size of a rival of the match at ``T``: a clique of at least ``max(size, min_clique)``
+    pairings among those ``T`` does not explain, not a mirror image, whose own fit passes the
+    joint test; ``0`` if there is none."""
+    size = max(size, min_clique)
+    others = np.flatnonzero(~_explained(nodes, T, cov, pa, ca, pb, cb, config.completion_confidence or config.confidence))
+    if len(others) < size:
+        return 0
+    sub, _ = maximum_clique(adj[np.ix_(others, others)], size, config.greedy_seeds, config.max_clique_branches)
+    if len(sub) < size:
+        return 0
+    pairs = nodes[others[sub]]
+    if np.subtract(*mirror_votes(pa[pairs[:, 0]], ca[pairs[:, 0]], pb[pairs[:, 1]], cb[pairs[:, 1]])) < 0:
+        return 0
+    fit = fit_se2(pa[pairs[:, 0]], ca[pairs[:, 0]], pb[pairs[:, 1]], cb[pairs[:, 1]], config.max_iterations)
+    if fit is None or fit[2] > chi2_gate(config.joint_confidence, 2 * len(pairs) - 3):
+        return 0
+    return len(pairs)
+
+
 def match_maps(
     points_a: np.ndarray,
     covs_a: np.ndarray,
@@ -864,8 +912,9 @@ def match_maps(
         maximum), ``mirror_votes`` ``(same, opposite)``, ``completed`` (pairings added after
         the fit), ``dropped`` (removed by the joint test), ``chi2``, ``dof``,
         ``chi2_threshold``, ``false_alarms`` (no-prior case), ``reason`` (``None`` when
-        accepted, else :data:`REASON_TOO_FEW`, :data:`REASON_MIRROR`, :data:`REASON_JOINT` or
-        :data:`REASON_DEGENERATE`), ``time`` (seconds) and ``timings`` per stage.
+        accepted, else :data:`REASON_TOO_FEW`, :data:`REASON_MIRROR`, :data:`REASON_JOINT`,
+        :data:`REASON_DEGENERATE` or :data:`REASON_AMBIGUOUS`), ``rival_size`` (the ambiguity
+        test's rival, 0 if none), ``time`` (seconds) and ``timings`` per stage.
     """
     t_start = time.perf_counter()
     config = config or CCDAConfig()
@@ -983,6 +1032,12 @@ def match_maps(
         result = fit(pairs, T)
     if significance:
         diag["false_alarms"] = false_alarms(len(pairs), *args)
+    if config.ambiguity_margin is not None:
+        rival = _rival_match(nodes, adj, T, cov, pa, ca, pb, cb, config, len(pairs) - config.ambiguity_margin, min_clique)
+        diag["rival_size"] = rival
+        if rival:
+            timings["fit"] = time.perf_counter() - t
+            return finish(None, REASON_AMBIGUOUS)
     order = np.argsort(pairs[:, 0], kind="stable")
     match = MapMatch(
         pairs=pairs[order].astype(np.int64),

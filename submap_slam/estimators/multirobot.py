@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
-from ..association.ccda import CCDAConfig, fit_se2, match_maps
+from ..association.ccda import REASON_AMBIGUOUS, CCDAConfig, fit_se2, match_maps
 from ..fusion.multirobot import (
     MultiRobotGraph,
     robot_detection_error,
@@ -334,8 +334,10 @@ class MultiRobotEstimator:
                 return
             self._anchor(robot, Anchor(self.time, "map", frame, cov, self._anchored()))
             return
-        match, _ = match_maps(glob_xy, glob_cov, own_xy, own_cov, self.config.ccda)
+        match, info = match_maps(glob_xy, glob_cov, own_xy, own_cov, self.config.ccda)
         if match is None:
+            if info["reason"] == REASON_AMBIGUOUS:
+                self._count("map_match_ambiguous")
             return
         rest = np.setdiff1d(np.arange(len(glob_ids)), match.pairs[:, 0])
         if len(rest) >= 2:
