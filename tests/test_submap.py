@@ -189,3 +189,29 @@ def test_solving_every_few_closures_reaches_the_same_final_estimate(two_loops, m
     assert len(calls) == submaps // 4 + 1
     np.testing.assert_allclose(every_fourth.poses, every_closure.poses, atol=1e-4)
     np.testing.assert_allclose(every_fourth.pose_covs, every_closure.pose_covs, rtol=1e-3, atol=1e-6)
+
+
+def test_known_ids_solve_at_gaps_that_grow_with_the_map(two_loops, monkeypatch):
+    from submap_slam.fusion.strategies import JointFusion
+
+    fused_at_solve = []
+    update = JointFusion.update
+    monkeypatch.setattr(JointFusion, "update", lambda self: (fused_at_solve.append(len(self._submaps)), update(self))[1])
+    every_closure = run("submap", two_loops, {**KNOWN, "update_fraction": 0.0})
+    assert fused_at_solve == list(range(1, every_closure.diagnostics["submaps"] + 1)) == list(range(1, 21))
+    fused_at_solve.clear()
+    growing = run("submap", two_loops, {**KNOWN, "update_fraction": 0.5, "update_fraction_from": 4})
+    # every closure up to 4 submaps, then once n − last ≥ (n − 4) / 2
+    assert fused_at_solve == [1, 2, 3, 4, 5, 6, 8, 12, 20]
+    assert growing.diagnostics["global_solves"] == 9
+    np.testing.assert_allclose(growing.poses, every_closure.poses, atol=1e-4)
+    np.testing.assert_allclose(growing.pose_covs, every_closure.pose_covs, rtol=1e-3, atol=1e-6)
+
+
+def test_the_growing_schedule_is_for_known_ids_only(two_loops):
+    config = {"update_fraction": 0.5, "update_fraction_from": 0}
+    setup = EstimatorSetup.from_dataset(two_loops)
+    known = make_estimator("submap", setup, {**KNOWN, **config})
+    nn = make_estimator("submap", setup, {**CCDA, **config})
+    known._last_solve = nn._last_solve = 10
+    assert not known._solve_due(11) and nn._solve_due(11)  # 1 < 0.5 × 11; nn: every closure

@@ -104,6 +104,18 @@ class SubmapConfig(BaseModel):
             graph, so its cost grows with the map; solving every ``k`` closures divides that
             cost by about ``k`` (``docs/methods.md``). In between, a new base is its predecessor
             composed with the submap's end pose, and matching uses those estimates.
+        update_fraction, update_fraction_from: with known association (nothing but
+            ``current_pose`` reads the global estimate between solves), a solve also waits until
+            the closures since the last one reach ``update_fraction × (n − update_fraction_from)``,
+            ``n`` the submaps fused: every closure (``update_every``) up to ``update_fraction_from``
+            submaps, then at gaps that grow with the map, so that the solves' total cost is linear in
+            the run instead of quadratic (35,000-step world: ``docs/speed.md``). The final solve
+            reaches the same optimum on the procedural worlds; ``update_fraction = 0``: every
+            ``update_every`` closures. Below ``update_fraction_from`` (Victoria Park, I-SLSJF 8240
+            and DLR have 100–133 submaps) nothing changes: DLR's final Levenberg–Marquardt stops
+            short of its optimum (0.09 m from it when solved at every closure), and where it stops
+            depends on the start (0.4 m away with the fraction applied from the first submap).
+            Unknown association ignores both (its matching reads the estimates).
         relinearize_threshold, relinearize_skip: iSAM2's relinearisation in the global solve
             (``solver="isam2"``): a variable whose update exceeds the threshold (m, rad) is
             relinearised, checked every ``relinearize_skip`` updates. The defaults 0.1 / 10 are
@@ -146,6 +158,8 @@ class SubmapConfig(BaseModel):
     fusion: Literal["joint", "pose_graph"] = "joint"
     solver: Literal["isam2", "lm"] = "isam2"
     update_every: int = Field(1, ge=1)
+    update_fraction: float = Field(0.1, ge=0, lt=1)
+    update_fraction_from: int = Field(200, ge=0)
     relinearize_threshold: float = Field(0.1, gt=0)
     relinearize_skip: int = Field(10, ge=1)
     refine_submaps: bool = True

@@ -78,6 +78,7 @@ class SubmapEstimator(Estimator):
         self._recordings = []  # per closed submap, its steps and detections (local.Recording)
         self._covariances: GlobalCovariances | None = None
         self._smoothed: list[SmoothedSubmap] | None = None
+        self._last_solve = 0  # submaps fused at the last global solve during the run
 
     @property
     def sees_landmark_ids(self) -> bool:
@@ -120,8 +121,18 @@ class SubmapEstimator(Estimator):
             self.pieces.break_after(j, self.matching.next_global)
         self.matching.add_sequential(submap)
         self.fusion.add_submap(submap.state, submap.cov, gids, submap.landmark_covs)
-        if (j + 1) % self.config.update_every == 0:
+        if self._solve_due(j + 1):
             self.fusion.update()
+            self._last_solve = j + 1
+            self.counts["global_solves"] += 1
+
+    def _solve_due(self, closed: int) -> bool:
+        """Whether the global graph is solved now, ``closed`` submaps fused: once the closures since
+        the last solve reach ``update_every`` and, with known ids, ``update_fraction × (closed −
+        update_fraction_from)`` (:class:`.config.SubmapConfig`)."""
+        cfg = self.config
+        gap = cfg.update_fraction * (closed - cfg.update_fraction_from) if self.known else 0.0
+        return closed - self._last_solve >= max(cfg.update_every, gap)
 
     # ----------------------------------------------------------------- the end
     def finalize(self) -> None:
