@@ -2,7 +2,7 @@
 and the smoothing's, ``fusion/smoothing.py``) built from key arrays has the factors built one by
 one with ``slam_factors`` (same order, keys, error and Hessian), for both sensor kinds; iSAM2
 calls Python factors with the linearisation point held from Python (not a copy of it); the
-final LM loop with its held values gives GTSAM's own iterations and solution."""
+final LM loop (run from Python) gives GTSAM's own iterations and solution, rejected steps included."""
 
 import gtsam
 import numpy as np
@@ -10,7 +10,7 @@ import pytest
 
 from submap_slam.fusion.conversions import base_key, landmark_key, pose_key
 from submap_slam.fusion.factors import submap_factor
-from submap_slam.fusion.graph import IncrementalGraph
+from submap_slam.fusion.graph import IncrementalGraph, levenberg_marquardt
 from submap_slam.fusion.slam_factors import CARTESIAN_GROUP_SIZE, detection_factors, odometry_factor
 from submap_slam.fusion.smoothing import _submap_problem
 from submap_slam.models import CartesianSensor, RangeBearingSensor
@@ -127,3 +127,42 @@ def test_the_held_lm_loop_gives_gtsams_own_iterations_and_solution():
     assert stats["final_error"] == graph.graph.error(reference) < stats["initial_error"]
     for g in range(8):
         np.testing.assert_array_equal(graph.point(landmark_key(g)), reference.atPoint2(landmark_key(g)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_levenberg_marquardt_follows_gtsam_through_rejected_steps(seed):
+    """A ring of poses seen by range and bearing, started with headings far off: GTSAM's LM
+    rejects steps (raises λ) on the way; the Python loop takes the same ones, bit for bit."""
+    rng = np.random.default_rng(seed)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    graph.add(gtsam.PriorFactorPose2(pose_key(0), gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 0.01)))
+    odometry, sighting = gtsam.noiseModel.Diagonal.Sigmas([0.1, 0.1, 0.05]), gtsam.noiseModel.Diagonal.Sigmas([0.02, 0.1])
+    landmarks = rng.uniform(-12, 12, size=(6, 2))
+    for t in range(12):
+        angle = 2 * np.pi * t / 12
+        truth = gtsam.Pose2(8 * np.cos(angle), 8 * np.sin(angle), angle + np.pi / 2)
+        values.insert(pose_key(t), gtsam.Pose2(truth.x() + rng.normal(), truth.y() + rng.normal(), truth.theta() + rng.normal() * 0.8))
+        if t:
+            graph.add(gtsam.BetweenFactorPose2(pose_key(t - 1), pose_key(t), gtsam.Pose2(2 * 8 * np.sin(np.pi / 12), 0, 2 * np.pi / 12), odometry))
+        for g, xy in enumerate(landmarks):
+            graph.add(gtsam.BearingRangeFactor2D(pose_key(t), landmark_key(g), truth.bearing(xy), truth.range(xy), sighting))
+    for g, xy in enumerate(landmarks):
+        values.insert(landmark_key(g), xy + rng.normal(size=2) * 2)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-6)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    reference = optimizer.optimize()
+    solution, iterations = levenberg_marquardt(graph, values, 100, 1e-6)
+    assert optimizer.iterations() == iterations > 2
+    rejected = round(np.log10(optimizer.lambda_() / params.getlambdaInitial())) + iterations  # λ ×10 each, ÷10 per step
+    assert rejected > 0
+    assert graph.error(solution) == graph.error(reference)
+    for key in reference.keys():
+        np.testing.assert_array_equal(_vector(solution, key), _vector(reference, key))
+
+
+def _vector(values: gtsam.Values, key: int) -> np.ndarray:
+    if gtsam.Symbol(key).chr() == ord("x"):
+        pose = values.atPose2(key)
+        return np.array([pose.x(), pose.y(), pose.theta()])
+    return np.asarray(values.atPoint2(key))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -125,7 +126,8 @@ class IncrementalGraph:
             self._rebuild = False
             self._estimate = None  # read from iSAM2 when asked
         else:
-            self._estimate = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate).optimize()
+            self._estimate, _ = levenberg_marquardt(self.graph, self.estimate, _LM.getMaxIterations(),
+                                                    _LM.getRelativeErrorTol())
         self._new_graph = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
 
@@ -143,27 +145,15 @@ class IncrementalGraph:
         self._rebuild = self.solver == "isam2"
 
     def optimize_batch(self, max_iterations: int = 100) -> dict[str, float]:
-        """Levenberg–Marquardt over the whole graph from the current estimate. GTSAM's own
-        loop; after each iteration a Python handle is taken on the optimizer's new values, so
-        that the next linearisation calls the submap factors with them, not with a copy of them
-        (:func:`~.isam2_params.hold_linearization_point`; the same iterations and result, 35 %
-        less CPU on a 10,000-step world)."""
+        """Levenberg–Marquardt over the whole graph from the current estimate: GTSAM's algorithm,
+        its loop run from Python (:func:`levenberg_marquardt`), so that the submap factors are
+        never called with a copy of the values."""
         self.update()
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(max_iterations)
-        params.setRelativeErrorTol(1e-6)  # from the incremental solution, a polish: 1e-10 cost 3 more iterations at 10k landmarks
-        held: list[gtsam.Values] = []  # the optimizer's current values, held from Python (see hold_linearization_point)
-
-        def hold(iteration: int, error_before: float, error_after: float) -> None:
-            held[:] = [optimizer.values()]
-
-        params.iterationHook = hold
-        optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate, params)
-        hold(0, 0.0, 0.0)
         initial_error = self.graph.error(self.estimate)
-        self._estimate = optimizer.optimize()
+        # from the incremental solution, a polish: 1e-10 cost 3 more iterations at 10k landmarks
+        self._estimate, iterations = levenberg_marquardt(self.graph, self.estimate, max_iterations, 1e-6)
         return {"initial_error": initial_error, "final_error": self.graph.error(self.estimate),
-                "iterations": optimizer.iterations()}
+                "iterations": iterations}
 
     def chi_square(self) -> tuple[float, int]:
         """χ² of the whole graph at the current estimate (twice GTSAM's error; a robust
@@ -217,3 +207,77 @@ class IncrementalGraph:
             reason = str(e).strip().splitlines()[0]
             self.warnings.append(f"global covariances unavailable, the graph is ill-conditioned: {reason}")
             return None
+
+
+_LM = gtsam.LevenbergMarquardtParams()  # GTSAM's defaults, read by levenberg_marquardt
+MIN_MODEL_FIDELITY = 1e-3
+"""GTSAM's ``minModelFidelity`` (not exposed to Python): a step is taken when the error's
+decrease is more than this share of the linearised decrease."""
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int,
+                        relative_error_tol: float) -> tuple[gtsam.Values, int]:
+    """GTSAM's ``LevenbergMarquardtOptimizer`` at its default parameters (λ from 1e-5, multiplied
+    or divided by 10, at most 1e5; absolute error tolerance 1e-5; a damping prior ``√λ I`` on every
+    variable; COLAMD ordering, multifrontal Cholesky), with the loop in Python. Returns the
+    solution and the iterations (steps taken).
+
+    GTSAM's own loop evaluates the error of each trial step in C++, on values no Python handle
+    refers to, and pybind11 calls every Python factor with a *copy* of them
+    (:func:`~.isam2_params.hold_linearization_point`): on the 35,000-step world two thirds of an
+    iteration. Here every ``Values`` is a Python object. The same iterates bit for bit (DLR: 6
+    iterations, Victoria Park, procedural worlds; ``tests/test_speed_global.py``); 35,000-step
+    world 10.2 → 3.4 s CPU, 3 iterations both (``docs/speed.md``).
+    """
+    ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    dims = sorted(values.dims().items())
+    error, lam, iterations = graph.error(values), _LM.getlambdaInitial(), 0
+    if error <= 0 or max_iterations <= 0:
+        return values, 0
+    while True:
+        before = error
+        values, error, lam, stepped = _lm_iteration(graph, values, error, lam, ordering, dims, relative_error_tol)
+        iterations += stepped
+        decrease = before - error
+        converged = error <= 0 or decrease / before <= relative_error_tol or decrease <= _LM.getAbsoluteErrorTol()
+        if iterations >= max_iterations or converged or not math.isfinite(before):
+            return values, iterations
+
+
+def _lm_iteration(graph, values, error, lam, ordering, dims, relative_error_tol):
+    """One outer iteration: linearise at ``values``, solve the damped system for λ, 10 λ, … until a
+    step is taken (``(trial, its error, λ / 10, True)``) or the search stops (``(values, error, λ, False)``):
+    the error's change under ``relative_error_tol`` of it, or λ past its upper bound."""
+    linear = graph.linearize(values)
+    while True:
+        step, stop = _damped_step(linear, lam, ordering, dims), False
+        if step is not None:
+            old_linear, new_linear = linear.error(gtsam.VectorValues.Zero(step)), linear.error(step)
+            linear_change = old_linear - new_linear
+            if linear_change >= 0:
+                trial = values.retract(step)
+                trial_error = graph.error(trial)
+                change = error - trial_error
+                if linear_change > np.finfo(float).eps * old_linear and change / linear_change > MIN_MODEL_FIDELITY:
+                    return trial, trial_error, max(_LM.getlambdaLowerBound(), lam / _LM.getlambdaFactor()), True
+                stop = abs(change) < relative_error_tol * error
+        if stop:
+            return values, error, lam, False
+        lam *= _LM.getlambdaFactor()
+        if lam >= _LM.getlambdaUpperBound():
+            return values, error, lam, False
+
+
+def _damped_step(linear: gtsam.GaussianFactorGraph, lam: float, ordering: gtsam.Ordering,
+                 dims: list[tuple[int, int]]) -> gtsam.VectorValues | None:
+    """The step of ``linear`` with a prior ``√λ I`` on every variable (``dims``: ``(key, dimension)``
+    in key order); ``None`` when the system is indeterminant."""
+    damped = gtsam.GaussianFactorGraph()
+    damped.push_back(linear)
+    priors = {d: (np.eye(d), np.zeros(d), gtsam.noiseModel.Isotropic.Sigma(d, 1.0 / math.sqrt(lam))) for _, d in dims}
+    for key, d in dims:
+        damped.add(gtsam.JacobianFactor(key, *priors[d]))
+    try:
+        return damped.optimize(ordering)
+    except RuntimeError:  # IndeterminantLinearSystemException
+        return None
