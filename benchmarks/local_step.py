@@ -15,7 +15,8 @@ ratios come from one run on one machine:
    by the thread's CPU clock and by the wall clock; one BLAS thread (as ``runner.run`` sets).
 2. **End to end**: ``runner.run("submap", dataset, {"local": {"association": {"mode": mode}}})`` on
    the 35,000-step, 4,000-landmark procedural world: total (``Result.total_time``), the sum of the
-   step times, ``finalize`` (total − steps), the median and the worst step, the final ½χ². With
+   step times, ``finalize`` (total − steps), the median and the worst step, the final ½χ², the
+   child's peak RSS. With
    ``--e2e-update-every K`` also known association with ``update_every = K`` (row mode
    ``known/K``, the working tree only: a global solve every ``K`` closures).
 
@@ -50,6 +51,7 @@ from submap_slam.bench import (
     default_text,
     load_text,
     machine_info,
+    peak_rss_mb,
     run_child,
     serve_child,
     versions_text,
@@ -72,8 +74,8 @@ E2E_COLUMNS = [
     ("version", "code", ""), ("mode", "association", ""), ("total_s", "total [s]", ".1f"),
     ("steps_s", "steps [s]", ".1f"), ("finalize_s", "finalize [s]", ".1f"),
     ("median_step_ms", "median step [ms]", ".3f"), ("worst_step_ms", "worst step [ms]", ".0f"),
-    ("ate_m", "ATE [m]", ".4f"), ("final_error", "final ½χ²", ".6f"), ("speedup", "total before/after", ".2f"),
-    ("status", "status", ""),
+    ("ate_m", "ATE [m]", ".4f"), ("final_error", "final ½χ²", ".6f"), ("peak_rss_mb", "peak RSS [MB]", ".0f"),
+    ("speedup", "total before/after", ".2f"), ("status", "status", ""),
 ]
 
 
@@ -143,7 +145,8 @@ def measure_e2e(spec: dict[str, Any]) -> dict[str, Any]:
             "steps_s": float(steps.sum()), "finalize_s": float(result.total_time - steps.sum()),
             "median_step_ms": 1e3 * float(np.median(steps)), "worst_step_ms": 1e3 * float(steps.max()),
             "ate_m": float(evaluation.evaluate(result, dataset)["ate"]),
-            "final_error": float(result.diagnostics.get("final_error", float("nan"))), "status": "ok"}
+            "final_error": float(result.diagnostics.get("final_error", float("nan"))),
+            "peak_rss_mb": peak_rss_mb(), "status": "ok"}
 
 
 def measure(spec: dict[str, Any]) -> dict[str, Any]:
