@@ -93,3 +93,22 @@ def test_single_variables_read_after_an_update_are_the_full_estimates():
     np.testing.assert_allclose(point, whole.atPoint2(lm), atol=1e-12)
     assert not np.allclose(point, [5.0, 1.0])  # solved: it moved
     assert whole.atPose2(base_key(5)).equals(gtsam.Pose2(9.0, 9.0, 0.0), 0.0)
+
+
+def test_after_releasing_isam2_each_update_is_one_gauss_newton_step():
+    graph = IncrementalGraph("isam2")
+    chain(graph, 4)
+    before = graph.isam.calculateEstimate()
+    graph.release_incremental()
+    assert graph.isam is None and graph.solver == "gauss_newton"
+    for i in range(5):
+        assert graph.pose(base_key(i)).equals(before.atPose2(base_key(i)), 0.0)
+    # a loop closure pulling the last pose back, far from the chained guess: one linearised step
+    graph.add(gtsam.BetweenFactorPose2(base_key(0), base_key(4), gtsam.Pose2(2.0, 1.0, 0.5), gaussian(np.eye(3) * 0.01)))
+    start = gtsam.Values(graph.estimate)
+    linear = graph.graph.linearize(start)
+    expected = start.retract(linear.optimize(gtsam.Ordering.ColamdGaussianFactorGraph(linear)))
+    graph.update()
+    for i in range(5):
+        assert graph.pose(base_key(i)).equals(expected.atPose2(base_key(i)), 0.0)
+    assert graph.graph.error(graph.estimate) > 1e-3  # one step, not converged (the final LM polishes)

@@ -215,3 +215,13 @@ def test_the_growing_schedule_is_for_known_ids_only(two_loops):
     nn = make_estimator("submap", setup, {**CCDA, **config})
     known._last_solve = nn._last_solve = 10
     assert not known._solve_due(11) and nn._solve_due(11)  # 1 < 0.5 × 11; nn: every closure
+
+
+def test_the_growing_schedule_frees_isam2_past_its_start(two_loops):
+    every, growing = (make_estimator("submap", EstimatorSetup.from_dataset(two_loops), {**KNOWN, **config})
+                      for config in ({"update_fraction": 0.0}, {"update_fraction": 0.5, "update_fraction_from": 4}))
+    for step in two_loops.steps:
+        every.process(step)
+        growing.process(step)
+    assert every.fusion.graph.solver == "isam2" and every.fusion.graph.isam is not None
+    assert growing.fusion.graph.solver == "gauss_newton" and growing.fusion.graph.isam is None

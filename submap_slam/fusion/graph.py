@@ -24,7 +24,8 @@ class IncrementalGraph:
     """All factors and the current estimate; new factors and values are queued until :meth:`update`.
 
     ``solver="isam2"`` feeds iSAM2 only the new factors and values (each key inserted once);
-    ``solver="lm"`` re-solves the whole graph with Levenberg–Marquardt from the current estimate.
+    ``solver="lm"`` re-solves the whole graph with Levenberg–Marquardt from the current estimate;
+    ``solver="gauss_newton"`` takes one Gauss–Newton step of it (:meth:`release_incremental`).
     iSAM2 relinearises a variable whose update exceeds ``relinearize_threshold``, checking every
     ``relinearize_skip`` updates: 0.1 / 10 halved the fusion time of a 1000-landmark run against
     0.01 / 1; the final batch solve restores full accuracy. (With GTSAM 4.3 a Python factor's
@@ -38,7 +39,7 @@ class IncrementalGraph:
     :meth:`optimize_batch` runs LM on everything, whatever the solver.
     """
 
-    def __init__(self, solver: Literal["isam2", "lm"] = "isam2", relinearize_threshold: float = 0.1,
+    def __init__(self, solver: Literal["isam2", "lm", "gauss_newton"] = "isam2", relinearize_threshold: float = 0.1,
                  relinearize_skip: int = 10):
         self.solver = solver
         self.graph = gtsam.NonlinearFactorGraph()
@@ -125,11 +126,36 @@ class IncrementalGraph:
                 self._rebuild_with_qr(e)
             self._rebuild = False
             self._estimate = None  # read from iSAM2 when asked
+        elif self.solver == "gauss_newton":
+            self._estimate = self._gauss_newton_step()
         else:
             self._estimate, _ = levenberg_marquardt(self.graph, self.estimate, _LM.getMaxIterations(),
                                                     _LM.getRelativeErrorTol())
         self._new_graph = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
+
+    def release_incremental(self) -> None:
+        """Read iSAM2's estimate and free iSAM2: from then on each :meth:`update` is one
+        Gauss–Newton step of the whole graph from the current estimate, nothing kept between
+        updates (``solver`` becomes ``"gauss_newton"``; nothing happens unless it was ``"isam2"``).
+        iSAM2 keeps, for every clique of its Bayes tree, the marginal on its separator: with dense
+        submap factors over a map revisited everywhere that was 690 of the 1040 MB of the
+        35,000-step world, which a step's elimination holds only while it runs."""
+        if self.solver != "isam2":
+            return
+        self._estimate = self.estimate
+        self.isam = self._linearization_point = None
+        self.solver = "gauss_newton"
+
+    def _gauss_newton_step(self) -> gtsam.Values:
+        """The current estimate moved by one Gauss–Newton step of the whole graph (multifrontal
+        Cholesky, COLAMD ordering); unmoved, with a warning recorded, when the system is indeterminant."""
+        linear = self.graph.linearize(self.estimate)
+        try:
+            return self.estimate.retract(linear.optimize(gtsam.Ordering.ColamdGaussianFactorGraph(linear)))
+        except RuntimeError as e:  # IndeterminantLinearSystemException
+            self.warnings.append(f"Gauss-Newton step failed: {str(e).strip().splitlines()[0]}; estimate kept")
+            return self.estimate
 
     def reset_estimate(self, values: dict) -> None:
         """Move existing variables to new guesses ``{key: Pose2 or (2,) point}``. The next

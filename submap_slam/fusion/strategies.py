@@ -184,6 +184,11 @@ class FusionStrategy(ABC):
         """Solve with what was added since the last solve."""
         self.graph.update()
 
+    def release_incremental(self) -> None:
+        """Solve by one Gauss–Newton step of the whole graph at each later :meth:`update`, iSAM2
+        freed (:meth:`~.graph.IncrementalGraph.release_incremental`)."""
+        self.graph.release_incremental()
+
     def solve(self, final_batch: bool) -> dict[str, float]:
         """The final solve: Levenberg–Marquardt over the whole graph (its statistics returned) if
         ``final_batch``, else one more :meth:`update` (``{}`` returned)."""

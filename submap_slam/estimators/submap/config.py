@@ -109,9 +109,12 @@ class SubmapConfig(BaseModel):
             the closures since the last one reach ``update_fraction × (n − update_fraction_from)``,
             ``n`` the submaps fused: every closure (``update_every``) up to ``update_fraction_from``
             submaps, then at gaps that grow with the map, so that the solves' total cost is linear in
-            the run instead of quadratic (35,000-step world: ``docs/speed.md``). The final solve
-            reaches the same optimum on the procedural worlds; ``update_fraction = 0``: every
-            ``update_every`` closures. Below ``update_fraction_from`` (Victoria Park, I-SLSJF 8240
+            the run instead of quadratic (35,000-step world: ``docs/speed.md``). Those solves are
+            Gauss–Newton steps of the whole graph, iSAM2 freed: a solve at a long gap re-eliminates
+            most of iSAM2's tree anyway, and the tree's cached marginals were two thirds of the
+            memory (35,000-step world: peak 1126 → 467 MB, 14 % more CPU). The final solve reaches
+            the same optimum on the procedural worlds; ``update_fraction = 0``: iSAM2 every
+            ``update_every`` closures throughout. Below ``update_fraction_from`` (Victoria Park, I-SLSJF 8240
             and DLR have 100–133 submaps) nothing changes: DLR's final Levenberg–Marquardt stops
             short of its optimum (0.09 m from it when solved at every closure), and where it stops
             depends on the start (0.4 m away with the fraction applied from the first submap).

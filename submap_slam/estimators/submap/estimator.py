@@ -122,6 +122,8 @@ class SubmapEstimator(Estimator):
         self.matching.add_sequential(submap)
         self.fusion.add_submap(submap.state, submap.cov, gids, submap.landmark_covs)
         if self._solve_due(j + 1):
+            if self.known and self.config.update_fraction > 0 and j + 1 > self.config.update_fraction_from:
+                self.fusion.release_incremental()  # at growing gaps: Gauss–Newton steps, no iSAM2 tree kept
             self.fusion.update()
             self._last_solve = j + 1
             self.counts["global_solves"] += 1
