@@ -28,10 +28,7 @@ class IncrementalGraph:
     ``solver="gauss_newton"`` takes one Gauss–Newton step of it (:meth:`release_incremental`).
     iSAM2 relinearises a variable whose update exceeds ``relinearize_threshold``, checking every
     ``relinearize_skip`` updates: 0.1 / 10 halved the fusion time of a 1000-landmark run against
-    0.01 / 1; the final batch solve restores full accuracy. (With GTSAM 4.3 a Python factor's
-    call does not copy the values: 7 µs per linearisation with 100 or 20 000 variables; the
-    cost of relinearising is the re-elimination, about half of the iSAM2 time of a
-    1000-landmark joint run, see ``docs/speed.md``.)
+    0.01 / 1; the final batch solve restores full accuracy (``docs/speed.md``).
     After an iSAM2 update the estimate is read only when asked (:attr:`estimate`, or one
     variable by :meth:`pose` / :meth:`point`). iSAM2's linearisation point is held from Python
     for the instance's life (:func:`~.isam2_params.hold_linearization_point`), so that the
@@ -300,7 +297,8 @@ def _damped_step(linear: gtsam.GaussianFactorGraph, lam: float, ordering: gtsam.
     in key order); ``None`` when the system is indeterminant."""
     damped = gtsam.GaussianFactorGraph()
     damped.push_back(linear)
-    priors = {d: (np.eye(d), np.zeros(d), gtsam.noiseModel.Isotropic.Sigma(d, 1.0 / math.sqrt(lam))) for _, d in dims}
+    sigma = 1.0 / math.sqrt(lam)
+    priors = {d: (np.eye(d), np.zeros(d), gtsam.noiseModel.Isotropic.Sigma(d, sigma)) for d in {d for _, d in dims}}
     for key, d in dims:
         damped.add(gtsam.JacobianFactor(key, *priors[d]))
     try:

@@ -114,8 +114,8 @@ class SubmapConfig(BaseModel):
             most of iSAM2's tree anyway, and the tree's cached marginals were two thirds of the
             memory (35,000-step world: peak 1126 → 467 MB, 14 % more CPU). The final solve reaches
             the same optimum on the procedural worlds; ``update_fraction = 0``: iSAM2 every
-            ``update_every`` closures throughout. Below ``update_fraction_from`` (Victoria Park, I-SLSJF 8240
-            and DLR have 100–133 submaps) nothing changes: DLR's final Levenberg–Marquardt stops
+            ``update_every`` closures throughout. Below ``update_fraction_from`` (Victoria Park,
+            I-SLSJF 8240 and DLR have 101–133 submaps) nothing changes: DLR's final Levenberg–Marquardt stops
             short of its optimum (0.09 m from it when solved at every closure), and where it stops
             depends on the start (0.4 m away with the fraction applied from the first submap).
             Unknown association ignores both (its matching reads the estimates).
