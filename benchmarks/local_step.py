@@ -16,7 +16,8 @@ ratios come from one run on one machine:
 2. **End to end**: ``runner.run("submap", dataset, {"local": {"association": {"mode": mode}}})`` on
    the 35,000-step, 4,000-landmark procedural world: total (``Result.total_time``), the sum of the
    step times, ``finalize`` (total − steps), the median and the worst step, the final ½χ², the
-   child's peak RSS. With
+   child's CPU time for the run (``time.process_time``: less disturbed by other processes than
+   the wall clock on a shared machine) and its peak RSS. With
    ``--e2e-update-every K`` also known association with ``update_every = K`` (row mode
    ``known/K``, the working tree only: a global solve every ``K`` closures).
 
@@ -72,10 +73,10 @@ LOCAL_COLUMNS = [
 ]
 E2E_COLUMNS = [
     ("version", "code", ""), ("mode", "association", ""), ("total_s", "total [s]", ".1f"),
-    ("steps_s", "steps [s]", ".1f"), ("finalize_s", "finalize [s]", ".1f"),
+    ("cpu_s", "CPU [s]", ".1f"), ("steps_s", "steps [s]", ".1f"), ("finalize_s", "finalize [s]", ".1f"),
     ("median_step_ms", "median step [ms]", ".3f"), ("worst_step_ms", "worst step [ms]", ".0f"),
     ("ate_m", "ATE [m]", ".4f"), ("final_error", "final ½χ²", ".6f"), ("peak_rss_mb", "peak RSS [MB]", ".0f"),
-    ("speedup", "total before/after", ".2f"), ("status", "status", ""),
+    ("speedup", "total before/after", ".2f"), ("cpu_speedup", "CPU before/after", ".2f"), ("status", "status", ""),
 ]
 
 
@@ -139,9 +140,11 @@ def measure_e2e(spec: dict[str, Any]) -> dict[str, Any]:
     dataset = _world(spec["landmarks"], spec["steps"], spec["seed"])
     mode, _, every = spec["mode"].partition("/")  # "known/10": known association, update_every 10
     config = {"local": {"association": {"mode": mode}}, **({"update_every": int(every)} if every else {})}
+    cpu = time.process_time()
     result = runner.run("submap", dataset, config)
+    cpu = time.process_time() - cpu
     steps = np.asarray(result.step_times)
-    return {"mode": spec["mode"], "steps": len(steps), "total_s": float(result.total_time),
+    return {"mode": spec["mode"], "steps": len(steps), "total_s": float(result.total_time), "cpu_s": cpu,
             "steps_s": float(steps.sum()), "finalize_s": float(result.total_time - steps.sum()),
             "median_step_ms": 1e3 * float(np.median(steps)), "worst_step_ms": 1e3 * float(steps.max()),
             "ate_m": float(evaluation.evaluate(result, dataset)["ate"]),
@@ -181,13 +184,13 @@ def in_child(spec: dict[str, Any], library: Path | None, timeout: float, label: 
     return child
 
 
-def add_speedups(rows: list[dict[str, Any]], keys: tuple[str, ...], value: str) -> None:
-    """``speedup`` on each "after" row: the "before" row's ``value`` over its own (same ``keys``)."""
+def add_speedups(rows: list[dict[str, Any]], keys: tuple[str, ...], value: str, name: str = "speedup") -> None:
+    """``name`` on each "after" row: the "before" row's ``value`` over its own (same ``keys``)."""
     before = {tuple(r[k] for k in keys): r for r in rows if r["version"] == "before" and r.get(value)}
     for row in rows:
         match = before.get(tuple(row[k] for k in keys))
         if row["version"] == "after" and match is not None and row.get(value):
-            row["speedup"] = match[value] / row[value]
+            row[name] = match[value] / row[value]
 
 
 def plot(path: Path, local_rows: list[dict[str, Any]]) -> None:
@@ -265,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"worst step {row.get('worst_step_ms', float('nan')):.0f} ms ({row['status']})", flush=True)
     add_speedups(local_rows, ("mode", "size"), "cpu_median_ms")
     add_speedups(e2e_rows, ("mode",), "total_s")
+    add_speedups(e2e_rows, ("mode",), "cpu_s", "cpu_speedup")
     total_wall = time.perf_counter() - t_start
 
     local_table = markdown_table(local_rows, LOCAL_COLUMNS) if local_rows else "(not run)"
