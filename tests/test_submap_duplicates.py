@@ -12,7 +12,7 @@ from submap_slam.estimators import EstimatorSetup
 from submap_slam.estimators.submap.config import SubmapConfig
 from submap_slam.estimators.submap.local import LocalMap
 from submap_slam.evaluation import evaluate
-from submap_slam.evaluation.association_scoring import association_scores
+from submap_slam.evaluation.association_scoring import association_scores, loop_closure_scores, loop_closures_from_result
 from submap_slam.runner import run
 
 
@@ -114,10 +114,14 @@ def test_islsjf_8240_without_ids_has_no_more_than_5_percent_duplicates(datasets_
     overconfident on this world); with it 645 (1.054). Since CCDA's heading test found the
     closures a half-turned row of beacons had hidden: 634 (1.036, ATE 6.0 → 1.4 m), at the cost
     of one wrong closure of 12 (a clique shifted along a row, consistent with its prior and with
-    the other closures): precision 0.992, was 1.000."""
+    the other closures): precision 0.992, was 1.000. The world is a 3 m lattice: that closure,
+    one lattice step off, had a rival as large, and CCDA's uniqueness test now rejects it: every
+    accepted closure is correct."""
     world = load_dataset(f"islsjf:{datasets_dir / 'islsjf' / '8240_data_50_local_maps'}")
     # relocalisation off: this is the test of association, not of the kidnap detector
     result = run("submap", world, {"local": {"association": {"mode": "nn"}}, "relocalisation": {"enabled": False}})
     scores = association_scores(result)
     assert scores.map_landmarks <= 1.05 * scores.true_landmarks_seen
     assert scores.precision >= 0.99
+    closures = loop_closure_scores(loop_closures_from_result(result), result, world)
+    assert closures.closures >= 10 and closures.false == 0
