@@ -825,6 +825,15 @@ def validate_landmark_map(points, covs, name: str) -> tuple[np.ndarray, np.ndarr
     return points, covs
 
 
+def _mapped(T, cov, q, cq) -> tuple[np.ndarray, np.ndarray]:
+    """Map B's points ``q`` ``(n, 2)`` (covariances ``cq`` ``(n, 2, 2)``) into A's frame by the
+    fitted transform ``T`` ``(3,)`` with covariance ``cov`` ``(3, 3)``: the points and their
+    covariances ``R cq Rᵀ + J cov Jᵀ``."""
+    R = rotation(float(T[2]))
+    J = point_transform_jacobians(float(T[2]), q)
+    return transform_points(T, q), R @ cq @ R.T + J @ cov @ J.transpose(0, 2, 1)
+
+
 def _complete(pairs, T, cov, pa, ca, pb, cb, allowed, confidence):
     """Add the pairings of unmatched landmarks individually compatible with ``T`` (its
     covariance included) and unambiguous: the only candidate of their ``a`` and of their ``b``."""
@@ -832,11 +841,8 @@ def _complete(pairs, T, cov, pa, ca, pb, cb, allowed, confidence):
     free_b = np.setdiff1d(np.arange(len(pb)), pairs[:, 1])
     if len(free_a) == 0 or len(free_b) == 0:
         return pairs
-    R = rotation(float(T[2]))
-    q = pb[free_b]
-    J = point_transform_jacobians(float(T[2]), q)
-    S_b = R @ cb[free_b] @ R.T + J @ cov @ J.transpose(0, 2, 1)
-    r = pa[free_a][:, None, :] - transform_points(T, q)[None, :, :]
+    mapped, S_b = _mapped(T, cov, pb[free_b], cb[free_b])
+    r = pa[free_a][:, None, :] - mapped[None, :, :]
     d2 = _quad2(r, ca[free_a][:, None, :, :] + S_b[None, :, :, :])
     ok = (d2 <= chi2_gate(confidence, 2)) & allowed[np.ix_(free_a, free_b)]
     # unambiguous only: the single candidate of its a and of its b (no guess between neighbours)
@@ -849,11 +855,8 @@ def _complete(pairs, T, cov, pa, ca, pb, cb, allowed, confidence):
 def _explained(nodes, T, cov, pa, ca, pb, cb, confidence) -> np.ndarray:
     """``(n,)`` bool: the pairings ``nodes`` ``(n, 2)`` individually compatible with the
     transform ``T`` (covariance ``cov`` ``(3, 3)`` included) at χ²₂ ``confidence``."""
-    q = pb[nodes[:, 1]]
-    R = rotation(float(T[2]))
-    J = point_transform_jacobians(float(T[2]), q)
-    S = ca[nodes[:, 0]] + R @ cb[nodes[:, 1]] @ R.T + J @ cov @ J.transpose(0, 2, 1)
-    return _quad2(pa[nodes[:, 0]] - transform_points(T, q), S) <= chi2_gate(confidence, 2)
+    mapped, S_b = _mapped(T, cov, pb[nodes[:, 1]], cb[nodes[:, 1]])
+    return _quad2(pa[nodes[:, 0]] - mapped, ca[nodes[:, 0]] + S_b) <= chi2_gate(confidence, 2)
 
 
 def _rival_match(nodes, adj, T, cov, pa, ca, pb, cb, config: "CCDAConfig", size: int, min_clique: int) -> int:
@@ -868,7 +871,8 @@ def _rival_match(nodes, adj, T, cov, pa, ca, pb, cb, config: "CCDAConfig", size:
     if len(sub) < size:
         return 0
     pairs = nodes[others[sub]]
-    if np.subtract(*mirror_votes(pa[pairs[:, 0]], ca[pairs[:, 0]], pb[pairs[:, 1]], cb[pairs[:, 1]])) < 0:
+    same, opposite = mirror_votes(pa[pairs[:, 0]], ca[pairs[:, 0]], pb[pairs[:, 1]], cb[pairs[:, 1]])
+    if opposite > same:
         return 0
     fit = fit_se2(pa[pairs[:, 0]], ca[pairs[:, 0]], pb[pairs[:, 1]], cb[pairs[:, 1]], config.max_iterations)
     if fit is None or fit[2] > chi2_gate(config.joint_confidence, 2 * len(pairs) - 3):
