@@ -118,14 +118,19 @@ def test_only_the_window_of_preceding_closures_is_compared():
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_clique_number_equals_networkx_on_nearly_complete_graphs(seed):
+@pytest.mark.parametrize("density", [0.3, 0.7, None])
+def test_clique_number_equals_networkx(seed, density):
+    """Random graphs of 25 nodes, and nearly complete ones (``None``: 12 edges removed)."""
     import networkx as nx
 
     from submap_slam.association.pcm import _clique_number
 
     rng = np.random.default_rng(seed)
-    graph = nx.complete_graph(25)
-    graph.remove_edges_from([tuple(e) for e in rng.integers(0, 25, (12, 2)) if e[0] != e[1]])
+    if density is None:
+        graph = nx.complete_graph(25)
+        graph.remove_edges_from([tuple(e) for e in rng.integers(0, 25, (12, 2)) if e[0] != e[1]])
+    else:
+        graph = nx.gnp_random_graph(25, density, seed=seed)
     nodes = list(range(3, 25))
     expected, _ = nx.max_weight_clique(graph.subgraph(nodes), weight=None)
     assert _clique_number(graph, nodes) == len(expected)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
+from .ccda import maximum_clique
 from ..geometry import compose, compose_jacobians_many, inverse, inverse_jacobians_many, wrap_angle
 
 __all__ = ["SubmapChain", "LoopClosureHypothesis", "PairwiseConsistency"]
@@ -186,12 +187,12 @@ class PairwiseConsistency:
 
 
 def _clique_number(graph: nx.Graph, nodes: list[int]) -> int:
-    """Size of a maximum clique among ``nodes``. Correct closures are almost all mutually
-    consistent, so most nodes are adjacent to all the others: they belong to every maximum
-    clique, and the exact (exponential) search runs only over the few that are not."""
-    sub = graph.subgraph(nodes)
-    rest = [n for n in nodes if sub.degree(n) < len(nodes) - 1]
-    if not rest:
-        return len(nodes)
-    clique, _ = nx.max_weight_clique(sub.subgraph(rest), weight=None)
-    return len(nodes) - len(rest) + len(clique)
+    """Size of a maximum clique among ``nodes`` (exact: CCDA's search on the nodes' boolean
+    adjacency, whose greedy bound and forced members leave little to branch on, since correct
+    closures are almost all mutually consistent)."""
+    if not nodes:
+        return 0
+    neighbours = graph.adj
+    adjacency = np.array([[m in neighbours[n] for m in nodes] for n in nodes], dtype=bool)
+    clique, _ = maximum_clique(adjacency, min_size=1)
+    return len(clique)
