@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from scipy.stats import chi2
+from scipy.special import gammainc, gammaln, xlogy
 
 __all__ = ["DisagreementScale"]
 
@@ -75,9 +75,10 @@ def fit_truncated_scale(d2: np.ndarray, gates: np.ndarray, dof: int = 2) -> floa
     ``gates (n,)``; for ``dof = 2`` (an exponential of mean ``2s``)
     ``−log L = Σ log(2s) + d²/(2s) + log(1 − exp(−g/(2s)))``."""
     def negative_log_likelihood(log_s: float) -> float:
-        if dof != 2:
-            scale = math.exp(log_s)
-            return float(-np.sum(chi2.logpdf(d2 / scale, dof) - log_s - chi2.logcdf(gates / scale, dof)))
+        if dof != 2:  # χ²_k's log density and log cdf from scipy.special (scipy.stats' overhead dominated)
+            k, scale = dof / 2, math.exp(log_s)
+            log_pdf = xlogy(k - 1, d2 / scale) - d2 / (2 * scale) - k * math.log(2) - gammaln(k)
+            return float(-np.sum(log_pdf - log_s - np.log(gammainc(k, gates / (2 * scale)))))
         mean = 2.0 * math.exp(log_s)
         return float(np.sum(math.log(mean) + d2 / mean + np.log(-np.expm1(-gates / mean))))
 
