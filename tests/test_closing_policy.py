@@ -100,3 +100,26 @@ def test_a_small_world_with_few_landmarks_gets_several_submaps_at_the_batch_opti
     assert default.diagnostics["submaps"] >= math.floor(path / dataset.sensor.max_range) >= 4
     batch = evaluate(run("batch", dataset), dataset)
     assert evaluate(default, dataset)["ate"] <= 1.05 * batch["ate"]
+
+
+def test_the_landmark_bound_counts_confirmed_landmarks_only():
+    """Twelve landmarks in view from a robot standing still, ids withheld, confirmed on their third
+    sighting (``confirm_after = 3``), bound 10: the first submap closes at step 3, when they are
+    confirmed, with all twelve — not at step 1, when twelve provisional ones would already reach
+    the bound and be dropped unconfirmed."""
+    from submap_slam.stream import Observations
+
+    angles = np.linspace(-np.pi, np.pi, 12, endpoint=False)
+    ranges = 5.0 + np.arange(12) % 3
+    obs = Observations(ranges, angles, np.full(12, -1))
+    cov = np.diag([1e-6, 1e-6, 1e-8])
+    steps = [Step(time=k + 1.0, dt=1.0, control=np.zeros(3), observations=obs, control_cov=cov) for k in range(7)]
+    dataset = Dataset("still", OdometryModel(), RangeBearingSensor(max_range=30.0), np.zeros(3), steps)
+    estimator = make_estimator("submap", EstimatorSetup.from_dataset(dataset),
+                               {"local": {"association": {"mode": "nn", "confirm_after": 3}},
+                                "closing": {**ONLY, "max_landmarks": 10}})
+    for step in dataset.steps:
+        estimator.process(step)
+    first = estimator.submaps[0]
+    assert len(first.poses) - 1 == 3
+    assert len(first.labels) == 12

@@ -38,6 +38,12 @@ class LoopClosureConfig(BaseModel):
             mutually consistent closures (:mod:`~submap_slam.association.pcm`; ``nn`` mode).
         pcm_confidence: χ²₃ confidence of the pairwise cycle test.
         pcm_window: each new closure is compared with this many closures proposed before it.
+        max_closures: loop closures accepted per new submap, its candidates matched oldest
+            first; the rest are not matched (``None``: no bound). It bounds the work of a
+            closing where every old submap overlaps the new one: submaps of a few scans, each
+            seeing what its tens of predecessors saw (a 30 m sensor in a cluttered corridor:
+            22 closures a submap, quadratic in the run). The real datasets accept at most 8,
+            most submaps none.
         prior_agreement_confidence: χ²₃ confidence of the test of a match against its prior: the
             transform fitted to the pairings alone and the relative pose from the submap graph
             are two independent estimates of one pose, so their difference, under the sum of
@@ -79,6 +85,7 @@ class LoopClosureConfig(BaseModel):
     pcm: bool = True
     pcm_confidence: float = Field(0.999, gt=0, lt=1)
     pcm_window: int = Field(30, ge=1)
+    max_closures: int | None = Field(8, ge=1)
     prior_agreement_confidence: float = Field(1 - 1e-6, gt=0, lt=1)
     calibrate_scale: bool = True
     scale_min_pairs: int = Field(20, ge=1)

@@ -105,7 +105,7 @@ class LocalMap:
     def should_close(self) -> bool:
         """Whether the closing policy closes the submap now."""
         ekf = self.filter.ekf
-        return self.config.closing.should_close(ekf.num_landmarks, self.steps, self.distance,
+        return self.config.closing.should_close(len(self.filter.confirmed_slots()), self.steps, self.distance,
                                                 float(np.sqrt(ekf.P[2, 2])), self.setup.sensor.max_range)
 
     def forget_since(self, step: int, keep_labels: np.ndarray) -> None:

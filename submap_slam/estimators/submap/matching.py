@@ -334,7 +334,12 @@ class SubmapMatcher:
         j = submap.index
         base_j = self.fusion.base(j)
         used = set(gids[gids >= 0].tolist())
-        for run in self._regions(self._candidates(submap, submaps), submaps):
+        runs = self._regions(self._candidates(submap, submaps), submaps)
+        accepted = 0
+        for n, run in enumerate(runs):
+            if self.lc.max_closures is not None and accepted >= self.lc.max_closures:
+                self.counts["loop_candidates_not_matched (max_closures)"] += len(runs) - n
+                break
             old = self._region_map(run, submaps)
             i = old.index
             prior_cov = dict(run)[i]
@@ -356,6 +361,7 @@ class SubmapMatcher:
                 self.counts["loop_rejected: inconsistent with other closures (PCM)"] += 1
                 continue
             self.counts["loop_accepted"] += 1
+            accepted += 1
             if "prior_d2" in info:
                 self.prior_fit.add(np.array([info["prior_d2"]]), self.agreement_gate)
             if blind:

@@ -36,6 +36,12 @@ class ClosingPolicy(BaseModel):
       two ranges of every pose of it, so a heading error displaces the submap's map by no more
       than twice what it displaces a single scan's detections.
     - ``max_landmarks`` = 30 bounds the cost of a local EKF step (``O(n²)`` in its landmarks).
+      It counts the *confirmed* landmarks: a provisional one (unknown association) is confirmed
+      or pruned within ``provisional_scans`` scans, so the state holds at most that many scans'
+      births more. Counting them closed submaps before anything could be confirmed where a scan
+      sees many landmarks and clutter (random world 4, ~10 detections a scan: submaps of a
+      median 2 steps, whose provisional landmarks were all dropped at closing, 55 % of the real
+      detections).
 
     If one step's own heading noise exceeds ``max_heading_sigma``, every step closes a submap:
     the global graph is then the full problem (exact, and slow). Measurements of these defaults
@@ -44,7 +50,7 @@ class ClosingPolicy(BaseModel):
     ``None`` disables a bound; at least one must be set.
 
     Attributes:
-        max_landmarks: landmarks in the local state (provisional ones included).
+        max_landmarks: confirmed landmarks in the local state.
         max_heading_sigma: rad, standard deviation of the robot heading in the submap's base frame.
         max_distance_ranges: distance travelled (sum of the local estimate's step lengths), in
             units of the sensor's ``max_range``.
@@ -69,7 +75,7 @@ class ClosingPolicy(BaseModel):
         """Whether the open submap is to be closed now.
 
         Args:
-            landmarks: landmarks in its local state.
+            landmarks: confirmed landmarks in its local state.
             steps: steps since it began.
             distance: m travelled since it began.
             heading_sigma: rad, standard deviation of the robot heading in its base frame.
