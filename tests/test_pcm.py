@@ -133,4 +133,4 @@ def test_clique_number_equals_networkx(seed, density):
         graph = nx.gnp_random_graph(25, density, seed=seed)
     nodes = list(range(3, 25))
     expected, _ = nx.max_weight_clique(graph.subgraph(nodes), weight=None)
-    assert _clique_number(graph, nodes) == len(expected)
+    assert _clique_number(nx.to_numpy_array(graph, nodelist=nodes).astype(bool)) == len(expected)

@@ -967,8 +967,11 @@ def match_maps(
     nodes = np.argwhere(keep)
     diag["graph_nodes"] = len(nodes)
     timings["unary"] = time.perf_counter() - t
-    if len(nodes) == 0:
-        diag.update(edges=0, clique_size=0, clique=np.zeros((0, 2), dtype=np.int64))
+    # a clique is one-to-one: fewer distinct landmarks on either side than min_clique cannot hold one
+    if min(len(np.unique(nodes[:, 0])), len(np.unique(nodes[:, 1]))) < min_clique:
+        diag.update(clique_size=0, clique=np.zeros((0, 2), dtype=np.int64))
+        if len(nodes) == 0:
+            diag["edges"] = 0
         return finish(None, REASON_TOO_FEW)
 
     t = time.perf_counter()

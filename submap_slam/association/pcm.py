@@ -138,6 +138,7 @@ class PairwiseConsistency:
     window: int = 30
     hypotheses: list[LoopClosureHypothesis] = field(default_factory=list)
     graph: nx.Graph = field(default_factory=nx.Graph)
+    _links: list[np.ndarray] = field(default_factory=list, repr=False)  # per node: consistent with each preceding one in its window
 
     def cycle_distance(self, chain: SubmapChain, a: LoopClosureHypothesis, b: LoopClosureHypothesis) -> float:
         """Squared Mahalanobis distance of the cycle closed by ``a`` and ``b`` with the chain. The two
@@ -176,23 +177,32 @@ class PairwiseConsistency:
         ones that follow are accepted once they outnumber it.
         """
         node = len(self.hypotheses)
-        recent = list(range(max(0, node - self.window), node))
+        lo = max(0, node - self.window)
         self.hypotheses.append(hypothesis)
         self.graph.add_node(node)
-        distances = self.cycle_distances(chain, hypothesis, [self.hypotheses[other] for other in recent])
-        for other, distance in zip(recent, distances.tolist()):
-            if distance <= self.gate:
-                self.graph.add_edge(node, other)
-        return _clique_number(self.graph, list(self.graph.neighbors(node))) >= _clique_number(self.graph, recent)
+        links = self.cycle_distances(chain, hypothesis, self.hypotheses[lo:node]) <= self.gate
+        self._links.append(links)
+        self.graph.add_edges_from((node, lo + k) for k in np.flatnonzero(links).tolist())
+        adjacency = self._adjacency(lo, node)
+        neighbours = np.flatnonzero(links)
+        return _clique_number(adjacency[np.ix_(neighbours, neighbours)]) >= _clique_number(adjacency)
+
+    def _adjacency(self, lo: int, hi: int) -> np.ndarray:
+        """``(hi − lo, hi − lo)`` boolean adjacency of the consistency graph among nodes ``lo..hi−1``."""
+        adjacency = np.zeros((hi - lo, hi - lo), dtype=bool)
+        for node in range(lo, hi):
+            links = self._links[node]  # with nodes node − len(links) .. node − 1
+            first = max(node - len(links), lo)
+            adjacency[node - lo, first - lo:node - lo] = links[first - (node - len(links)):]
+        return adjacency | adjacency.T
 
 
-def _clique_number(graph: nx.Graph, nodes: list[int]) -> int:
-    """Size of a maximum clique among ``nodes`` (exact: CCDA's search on the nodes' boolean
-    adjacency, whose greedy bound and forced members leave little to branch on, since correct
+def _clique_number(adjacency: np.ndarray) -> int:
+    """Size of a maximum clique of the graph of boolean adjacency ``(n, n)`` (exact: CCDA's
+    search, whose greedy bound and forced members leave little to branch on, since correct
     closures are almost all mutually consistent)."""
-    if not nodes:
-        return 0
-    neighbours = graph.adj
-    adjacency = np.array([[m in neighbours[n] for m in nodes] for n in nodes], dtype=bool)
+    n = len(adjacency)
+    if n == 0 or np.count_nonzero(adjacency) == n * (n - 1):
+        return n
     clique, _ = maximum_clique(adjacency, min_size=1)
     return len(clique)
