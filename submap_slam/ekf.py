@@ -5,19 +5,21 @@ for the plain EKF, the submap's base frame for a submap) with a dense covariance
 Costs, for ``n`` landmarks: prediction O(n) (only the robot rows and columns change),
 augmentation O(n) per new landmark, update O(n²) per observation (one batched update per step).
 Storage grows by doubling, so augmenting is amortised O(n) and never copies the matrix each step.
+Predict, augment and the update of a state of at most ``_KERNEL_MAX`` entries (every local submap)
+are each one compiled call (:mod:`submap_slam.kernels`) on the filter's buffers.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dtrtri as _trtri
 
+from . import kernels
 from .geometry import wrap_angle
 from .models import MotionModel, ObservationModel
 
@@ -25,7 +27,7 @@ __all__ = ["EKFSlam"]
 
 ROBOT_DIM = 3
 _UPDATE_BLOCK = 256  # rows of P per block of the covariance update
-_DENSE_H_MAX = 256  # state size up to which the update builds H densely (benchmarks/local_step.py)
+_KERNEL_MAX = 256  # state size up to which the update is the compiled kernel (docs/speed-local.md)
 _PAIR = np.arange(2)
 
 
@@ -35,14 +37,6 @@ def _state_indices(capacity: int) -> np.ndarray:
     idx[:, :ROBOT_DIM] = np.arange(ROBOT_DIM)
     idx[:, ROBOT_DIM:] = ROBOT_DIM + 2 * np.arange(capacity)[:, None] + _PAIR
     return idx
-
-
-@lru_cache(maxsize=512)
-def _block_offsets(d: int) -> np.ndarray:
-    """``(4,)`` flat offsets ``(0, 1, d, d + 1)`` of a 2×2 block in a ``(·, d)`` array (read-only)."""
-    offsets = np.array([0, 1, d, d + 1])
-    offsets.flags.writeable = False
-    return offsets
 
 
 class EKFSlam:
@@ -117,6 +111,11 @@ class EKFSlam:
         """``(n, 2)`` landmark positions (a copy)."""
         return self._x[3 : self.dim].reshape(-1, 2).copy()
 
+    def landmarks_in_reach(self, max_range: float) -> np.ndarray:
+        """``(c,)`` slots of the landmarks whose distance from the robot less three standard
+        deviations (``3 √(σ²_lx + σ²_ly + σ²_rx + σ²_ry)``) is at most ``max_range`` (m)."""
+        return kernels.landmarks_in_reach(self._x, self._P, self.dim, float(max_range))
+
     def landmark_covs(self, slots: np.ndarray | None = None) -> np.ndarray:
         """``(m, 2, 2)`` marginal covariances of the landmarks in ``slots`` (default all)."""
         if slots is None:
@@ -135,15 +134,9 @@ class EKFSlam:
 
         ``P_rr ← G P_rr Gᵀ + V Q Vᵀ``, ``P_rm ← G P_rm``.
         """
-        d = self.dim
         pose, G, V = motion.propagate(self._x[:3], u, dt)
         self._x[:3] = pose
-        P = self._P
-        rows = G @ P[:3, :d]  # (3, d): G P_rr and G P_rm
-        P_rr = rows[:, :3] @ G.T + V @ Q @ V.T
-        P[:3, :d] = rows
-        P[3:d, :3] = rows[:, 3:].T
-        P[:3, :3] = 0.5 * (P_rr + P_rr.T)
+        kernels.predict(self._P, self.dim, G, V, Q)
 
     def predicted_observations(
         self, sensor: ObservationModel, slots: np.ndarray
@@ -161,9 +154,7 @@ class EKFSlam:
         H = [H_pose | H_landmark] (m, 2, 5), S (m, 2, 2))``."""
         idx = self._idx[slots]  # (m, 5)
         z_hat, H = sensor.linearise(self._x[:3], self._x[idx[:, ROBOT_DIM:]])
-        P5 = self._P[idx[:, :, None], idx[:, None, :]]  # (m, 5, 5)
-        S = H @ P5 @ np.swapaxes(H, 1, 2) + sensor.R
-        return z_hat, H, S
+        return z_hat, H, kernels.innovation_covariances(self._P, idx, H, sensor.R)
 
     def update(
         self,
@@ -179,14 +170,13 @@ class EKFSlam:
         e.g. computed by the association), so that the sensor model is not evaluated twice;
         ``None``: computed here (``sensor.innovation``).
 
-        H has non-zeros only at the robot and at each observation's landmark: below
-        ``_DENSE_H_MAX`` state entries (local submaps) it is scattered into a dense ``(2m, d)``
-        array and ``P Hᵀ`` is one matrix product (fewest array operations); above, ``P Hᵀ`` is
-        gathered from the robot columns and the observed landmarks' columns only (O(d·m)).
-        The gain comes from a Cholesky factor ``L`` of S (its lower triangle): with
-        ``A = L⁻¹ H P`` and ``w = L⁻¹ ν``, ``x ← x + Aᵀw`` and ``P ← P − AᵀA`` (the symmetric
-        form keeps P symmetric and positive semi-definite). Returns the normalised innovation
-        squared ``νᵀ S⁻¹ ν = wᵀw`` (χ² with 2m dof).
+        H has non-zeros only at the robot and at each observation's landmark, and ``H P`` is
+        taken from those rows of P only (O(d·m)). The gain comes from a Cholesky factor ``L`` of
+        S (its lower triangle): with ``A = L⁻¹ H P`` and ``w = L⁻¹ ν``, ``x ← x + Aᵀw`` and
+        ``P ← P − AᵀA`` (the symmetric form keeps P symmetric and positive semi-definite). Up to
+        ``_KERNEL_MAX`` state entries (local submaps) this is one compiled call
+        (:func:`submap_slam.kernels.update`); above, numpy and LAPACK with ``P −= AᵀA`` by row
+        blocks. Returns the normalised innovation squared ``νᵀ S⁻¹ ν = wᵀw`` (χ² with 2m dof).
 
         Raises:
             numpy.linalg.LinAlgError: S is not positive definite or the innovation is not
@@ -198,33 +188,16 @@ class EKFSlam:
         d = self.dim
         cols = self._cols[slots]  # (m, 2) state indices of the landmarks
         nu, H5 = sensor.innovation(self._x[:3], z, self._x[cols]) if linearisation is None else linearisation
-        if d > _DENSE_H_MAX:
+        if d > _KERNEL_MAX:
             return self._update_gathered(sensor, cols, nu, H5)
-        P = self._P[:d, :d]
-        H = np.zeros((2 * m, d))
-        H[:, :3] = H5[:, :, :3].reshape(2 * m, 3)
-        # the landmark block of observation i: rows 2i, 2i+1, columns c, c+1 (flat indices)
-        first = cols[:, :1] + (2 * d) * _arange(m)[:, None]
-        H.reshape(-1)[first + _block_offsets(d)] = H5[:, :, 3:].reshape(m, 4)
-        B = np.empty((d + 1, 2 * m))  # [P Hᵀ; νᵀ]: one product below gives both A and w
-        np.matmul(P, H.T, out=B[:d])
-        B[d] = nu.reshape(-1)
-        S = H @ B[:d]
-        S += self._noise_blocks(sensor.R, m)
-        # [A | w] = L⁻¹ [H P | ν] and then [A | w]ᵀ[A | w] = [[AᵀA, Aᵀw], [wᵀA, wᵀw]]: the
-        # covariance update, the mean update and the NIS from one product
-        Aw = _whitened(S, B)
-        M = Aw.T @ Aw  # (d + 1, d + 1)
-        nis = float(M[d, d])
-        if not math.isfinite(nis):
-            raise np.linalg.LinAlgError("EKF update: non-finite innovation")
-        self._x[:d] += M[:d, d]
+        nis = kernels.update(self._x, self._P, d, cols, nu, H5, sensor.R)
+        if math.isnan(nis):
+            raise np.linalg.LinAlgError("EKF update: S is not positive definite or the innovation is not finite")
         self._x[2] = wrap_angle(self._x[2])
-        P -= M[:d, :d]
         return nis
 
     def _update_gathered(self, sensor: ObservationModel, cols: np.ndarray, nu: np.ndarray, H5: np.ndarray) -> float:
-        """:meth:`update` above ``_DENSE_H_MAX``, given the landmarks' state indices ``cols (m, 2)``,
+        """:meth:`update` above ``_KERNEL_MAX``, given the landmarks' state indices ``cols (m, 2)``,
         innovations ``nu (m, 2)`` and Jacobians ``H5 (m, 2, 5)``: ``P Hᵀ`` from the robot columns and
         the observed landmarks' columns only (O(d·m)) and ``P −= AᵀA`` by row blocks."""
         m, d = len(cols), self.dim
@@ -263,17 +236,8 @@ class EKFSlam:
         self._reserve(n + k)
         d = self.dim
         xy, G_p, G_z = sensor.initialise(self._x[:3], z)
-        A = G_p.reshape(2 * k, 3)
-        new = slice(d, d + 2 * k)
-        P = self._P
-        self._x[new] = xy.reshape(-1)
-        rows = A @ P[:3, :d]  # (2k, d): G_p P_r·
-        P[new, :d] = rows
-        P[:d, new] = rows.T
-        block = rows[:, :3] @ A.T
-        diagonal = block.reshape(k, 2, k, 2)[_arange(k), :, _arange(k), :]  # (k, 2, 2): a copy
-        block.reshape(k, 2, k, 2)[_arange(k), :, _arange(k), :] = diagonal + G_z @ sensor.R @ np.swapaxes(G_z, 1, 2)
-        P[new, new] = 0.5 * (block + block.T)
+        self._x[d : d + 2 * k] = xy.reshape(-1)
+        kernels.augment(self._P, d, G_p, G_z, sensor.R)
         self._labels[n : n + k] = labels
         self._slot_of_label.update(zip(np.asarray(labels).tolist(), range(n, n + k)))
         self.num_landmarks = n + k
@@ -347,14 +311,6 @@ class EKFSlam:
         labels[: self.num_landmarks] = self.labels
         self._x, self._P, self._labels, self._idx = x, P, labels, _state_indices(new_capacity)
         self._cols = self._idx[:, ROBOT_DIM:].copy()
-
-
-@lru_cache(maxsize=64)
-def _arange(k: int) -> np.ndarray:
-    """``np.arange(k)``, cached (read-only)."""
-    a = np.arange(k)
-    a.flags.writeable = False
-    return a
 
 
 def _whitened(S: np.ndarray, B: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from functools import cached_property
 
 import numpy as np
 
+from . import kernels
 from .geometry import wrap_angle
 
 __all__ = [
@@ -50,6 +51,12 @@ _ORIGIN = np.zeros(3)
 _ORIGIN.flags.writeable = False
 _BEARING_HEADING = np.array([0.0, -1.0])  # ∂[r, β]/∂θ of a range-bearing measurement
 _BEARING_HEADING.flags.writeable = False
+
+
+def _floats(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (itself when it is one already: the compiled
+    kernels then see one array type)."""
+    return np.ascontiguousarray(a, dtype=float)
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -376,29 +383,6 @@ class OdometryModel(MotionModel):
         return np.asarray(self.default_cov, dtype=float)
 
 
-def _range_bearing_jacobian(dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``H = [H_pose | H_landmark]`` ``(M, 2, 5)`` of ``[r, β]`` at offsets ``(dx, dy) = l − p``
-    ``(M,)`` each (world-frame axes, m); writes the ranges ``√(dx² + dy²)`` into ``r (M,)``.
-
-    ``H_landmark = [[dx/r, dy/r], [−dy/q, dx/q]]`` with ``q = dx² + dy²``,
-    ``H_pose = [−H_landmark | (0, −1)ᵀ]``. Computed row by row of a ``(10, M)`` array (contiguous
-    length-M operations are the cheap ones) whose transpose, reshaped, is returned (a view).
-    """
-    q = dx * dx + dy * dy
-    np.sqrt(q, out=r)
-    rows = np.empty((10, len(q)))  # H[:, 0, :] in rows 0-4, H[:, 1, :] in rows 5-9
-    np.divide(dx, r, out=rows[3])
-    np.divide(dy, r, out=rows[4])
-    np.divide(dy, q, out=rows[8])
-    np.negative(rows[8], out=rows[8])
-    np.divide(dx, q, out=rows[9])
-    np.negative(rows[3:5], out=rows[0:2])
-    np.negative(rows[8:10], out=rows[5:7])
-    rows[2] = 0.0
-    rows[7] = -1.0
-    return rows.T.reshape(-1, 2, 5)
-
-
 @dataclass(frozen=True)
 class RangeBearingSensor:
     """Range-bearing sensor at the robot pose: ``z = [r, β]`` with ``β`` relative to the heading.
@@ -482,30 +466,18 @@ class RangeBearingSensor:
     @staticmethod
     def linearise(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(z_hat (M, 2), H (M, 2, 5))``: :meth:`observe` and :meth:`jacobians` in one pass,
-        ``H = [H_pose | H_landmark]`` (the same formulas; fewer array operations per filter step)."""
-        landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
-        dx, dy = landmarks[:, 0] - pose[0], landmarks[:, 1] - pose[1]
-        z_hat = np.empty((len(dx), 2))
-        H = _range_bearing_jacobian(dx, dy, z_hat[:, 0])
-        bearing = np.arctan2(dy, dx)
-        bearing -= pose[2]
-        z_hat[:, 1] = wrap_angle(bearing)
-        return z_hat, H
+        ``H = [H_pose | H_landmark]`` (the same formulas, one compiled loop:
+        :func:`submap_slam.kernels.range_bearing_linearise`)."""
+        return kernels.range_bearing_linearise(_floats(pose), _floats(landmarks).reshape(-1, 2))
 
     @staticmethod
     def innovation(pose: np.ndarray, z: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(ν (M, 2), H (M, 2, 5))``: ``ν = z − h(pose, landmarks)`` (bearing wrapped once:
         ``wrap(β − atan2(Δy, Δx) + θ)``) and the Jacobian of :meth:`linearise`, for measurements
-        ``z (M, 2)`` of ``landmarks (M, 2)``."""
-        landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
-        dx, dy = landmarks[:, 0] - pose[0], landmarks[:, 1] - pose[1]
-        nu = np.empty((len(dx), 2))
-        H = _range_bearing_jacobian(dx, dy, nu[:, 0])
-        np.subtract(z[:, 0], nu[:, 0], out=nu[:, 0])
-        bearing = z[:, 1] - np.arctan2(dy, dx)
-        bearing += pose[2]
-        nu[:, 1] = wrap_angle(bearing)
-        return nu, H
+        ``z (M, 2)`` of ``landmarks (M, 2)`` (one compiled loop:
+        :func:`submap_slam.kernels.range_bearing_innovation`)."""
+        return kernels.range_bearing_innovation(_floats(pose), _floats(z).reshape(-1, 2),
+                                                _floats(landmarks).reshape(-1, 2))
 
     @staticmethod
     def inverse(pose: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -1,5 +1,5 @@
 """The few-operation paths of the EKF step (submap_slam/ekf.py, models.py): both update paths
-(dense H at local-map sizes, gathered columns above) against the textbook dense update, the fused
+(the compiled kernel at local-map sizes, gathered columns above) against the textbook dense update, the fused
 ``linearise`` against ``observe``/``jacobians``, the batched innovation covariances against
 ``H P Hᵀ + R``, and a failed update leaving the state untouched."""
 
@@ -36,9 +36,9 @@ def dense_H(ekf, sensor, slots):
 
 
 @pytest.mark.parametrize("sensor", SENSORS, ids=["range-bearing", "cartesian"])
-@pytest.mark.parametrize("dense_limit", [0, 10**6], ids=["gathered", "dense"])
-def test_both_update_paths_equal_the_textbook_update(monkeypatch, sensor, dense_limit):
-    monkeypatch.setattr(ekf_module, "_DENSE_H_MAX", dense_limit)
+@pytest.mark.parametrize("kernel_limit", [0, 10**6], ids=["gathered", "kernel"])
+def test_both_update_paths_equal_the_textbook_update(monkeypatch, sensor, kernel_limit):
+    monkeypatch.setattr(ekf_module, "_KERNEL_MAX", kernel_limit)
     rng = np.random.default_rng(3)
     ekf = random_filter(rng, sensor)
     slots = np.array([5, 0, 2, 6])
@@ -81,11 +81,16 @@ def test_predicted_innovation_covariances_are_H_P_Ht_plus_R(sensor):
     assert H_p.shape == (3, 2, 3) and H_l.shape == (3, 2, 2)
 
 
-def test_failed_update_raises_and_leaves_the_state_unchanged():
+@pytest.mark.parametrize("kernel_limit", [0, 10**6], ids=["gathered", "kernel"])
+@pytest.mark.parametrize("failure", ["non-finite innovation", "S not positive definite"])
+def test_failed_update_raises_and_leaves_the_state_unchanged(monkeypatch, kernel_limit, failure):
+    monkeypatch.setattr(ekf_module, "_KERNEL_MAX", kernel_limit)
     sensor = RangeBearingSensor(0.2, 0.02)
     ekf = random_filter(np.random.default_rng(5), sensor)
+    if failure == "S not positive definite":
+        ekf.P[:] *= -100.0
     x0, P0 = ekf.x.copy(), ekf.P.copy()
-    z = np.array([[np.nan, 0.1]])
+    z = np.array([[np.nan, 0.1]]) if failure == "non-finite innovation" else np.array([[5.0, 0.1]])
     with pytest.raises(np.linalg.LinAlgError):
         ekf.update(sensor, np.array([2]), z)
     np.testing.assert_array_equal(ekf.x, x0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .. import kernels
 from .base import Association, Associator
 
 __all__ = ["NearestNeighbourAssociator", "mahalanobis_table"]
@@ -20,10 +21,7 @@ def mahalanobis_table(sensor, z: np.ndarray, z_hat: np.ndarray, S: np.ndarray) -
 
 def _mahalanobis(nu: np.ndarray, S: np.ndarray) -> np.ndarray:
     """``(k, c)`` ``νᵀ S⁻¹ ν`` of residuals ``nu (k, c, 2)`` with covariances ``S (c, 2, 2)`` (closed-form 2×2 inverse)."""
-    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-    a, b, d = S[:, 1, 1] / det, -S[:, 0, 1] / det, S[:, 0, 0] / det  # S⁻¹ = [[a, b], [b, d]]
-    nu0, nu1 = nu[..., 0], nu[..., 1]
-    return a * nu0**2 + 2.0 * b * nu0 * nu1 + d * nu1**2
+    return kernels.mahalanobis_table(np.ascontiguousarray(nu, dtype=float), np.ascontiguousarray(S, dtype=float))
 
 
 class NearestNeighbourAssociator(Associator):
@@ -62,10 +60,5 @@ class NearestNeighbourAssociator(Associator):
 
     @staticmethod
     def _candidates(ekf, sensor) -> np.ndarray:
-        if ekf.num_landmarks == 0:
-            return np.zeros(0, dtype=np.int64)
-        x, var = ekf.x, np.diagonal(ekf.P)
-        r = np.hypot(x[3::2] - x[0], x[4::2] - x[1])
-        spread = var[3::2] + var[4::2] + (var[0] + var[1])
-        spread = 3.0 * np.sqrt(spread)
-        return np.flatnonzero(r - spread <= sensor.max_range)
+        """``(c,)`` slots of the landmarks that may be in view (:meth:`~submap_slam.ekf.EKFSlam.landmarks_in_reach`)."""
+        return ekf.landmarks_in_reach(sensor.max_range)
