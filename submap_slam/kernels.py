@@ -25,6 +25,7 @@ __all__ = [
     "innovation_covariances",
     "range_bearing_linearise",
     "range_bearing_innovation",
+    "wrap_bearings",
     "mahalanobis_table",
     "landmarks_in_reach",
 ]
@@ -211,6 +212,13 @@ def _wrap(angle):
         wrapped += 2.0 * math.pi
     wrapped -= math.pi
     return -math.pi if wrapped >= math.pi else wrapped
+
+
+@njit(cache=True)
+def wrap_bearings(nu):
+    """Wraps the bearings ``nu[:, 1]`` of ``nu (M, 2)`` to ``[-π, π)`` in place."""
+    for i in range(nu.shape[0]):
+        nu[i, 1] = _wrap(nu[i, 1])
 
 
 @njit(cache=True)

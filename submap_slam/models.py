@@ -433,9 +433,9 @@ class RangeBearingSensor:
 
     @staticmethod
     def residual(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
-        """``z − z_hat`` over the last axis ``[r, β]``, the bearing difference wrapped."""
-        nu = np.asarray(z, dtype=float) - z_hat
-        nu[..., 1] = wrap_angle(nu[..., 1])
+        """``z − z_hat`` over the last axis ``[r, β]`` (broadcast), the bearing difference wrapped."""
+        nu = _floats(np.asarray(z, dtype=float) - z_hat)
+        kernels.wrap_bearings(nu.reshape(-1, 2))  # a view: wraps nu's bearings in place
         return nu
 
     @staticmethod
