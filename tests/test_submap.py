@@ -1,5 +1,7 @@
 """Submap SLAM against the batch optimum, the plain EKF and itself (known ids vs CCDA)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -225,3 +227,20 @@ def test_the_growing_schedule_frees_isam2_past_its_start(two_loops):
         growing.process(step)
     assert every.fusion.graph.solver == "isam2" and every.fusion.graph.isam is not None
     assert growing.fusion.graph.solver == "gauss_newton" and growing.fusion.graph.isam is None
+
+
+def test_fused_submaps_release_their_joint_covariance_and_keep_the_marginals(two_loops):
+    estimator = make_estimator("submap", EstimatorSetup.from_dataset(two_loops), KNOWN)
+    for step in two_loops.steps:
+        estimator.process(step)
+    *fused, last = estimator.submaps
+    assert last.cov is not None  # the next submap's matching reads it
+    assert all(s.cov is None for s in fused)
+    kept = fused[-1]
+    full = replace(kept, cov=np.eye(3 + 2 * len(kept.labels)), marginals=None)  # any joint covariance
+    released = full.released()
+    assert released.cov is None and released.released() is released
+    np.testing.assert_array_equal(released.end_cov, full.end_cov)
+    np.testing.assert_array_equal(released.landmark_covs, full.landmark_covs)
+    with pytest.raises(ValueError):
+        released.landmark_block(np.array([0]))

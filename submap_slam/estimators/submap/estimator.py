@@ -47,7 +47,8 @@ class SubmapEstimator(Estimator):
     """Local EKF-SLAM submaps fused by a global factor graph (see the module docstring).
 
     Attributes:
-        submaps: the closed submaps, in order.
+        submaps: the closed submaps, in order; each but the last released once fused
+            (:meth:`~.record.Submap.released`: its factor holds the joint covariance).
         local: the open submap.
         matching: global landmark ids and the submap graph.
         fusion: the global graph.
@@ -121,6 +122,8 @@ class SubmapEstimator(Estimator):
             self.pieces.break_after(j, self.matching.next_global)
         self.matching.add_sequential(submap)
         self.fusion.add_submap(submap.state, submap.cov, gids, submap.landmark_covs)
+        if j > 0:  # its factor holds the previous submap's joint covariance; what matching reads stays
+            self.submaps[j - 1] = self.submaps[j - 1].released()
         if self._solve_due(j + 1):
             if self.known and self.config.update_fraction > 0 and j + 1 > self.config.update_fraction_from:
                 self.fusion.release_incremental()  # at growing gaps: Gauss–Newton steps, no iSAM2 tree kept

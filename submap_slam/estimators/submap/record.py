@@ -9,7 +9,7 @@ independent given their bases — the reason their information can be summed glo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -92,12 +92,15 @@ class Submap:
         index: position in the chain (0-based).
         first_pose: index, in the whole run, of the submap's pose 0 (its base).
         state: ``(3 + 2m,)`` EKF mean ``[end pose; landmark 1; …; landmark m]``.
-        cov: ``(3 + 2m, 3 + 2m)`` its full joint covariance.
+        cov: ``(3 + 2m, 3 + 2m)`` its full joint covariance; ``None`` once released
+            (:meth:`released`: the fusion factor holds it, and later matching reads the marginals only).
         labels: ``(m,)`` landmark labels, unique over the whole run (dataset ids in known mode).
         poses: ``(k + 1, 3)`` local trajectory from the base (pose 0 is the origin) to the end.
         pose_covs: ``(k + 1, 3, 3)`` filtered covariances of those poses.
         aliases: run label → run label, landmarks of the local filter found to be one object
             when the submap was closed (the first merged into the second, not in ``labels``).
+        marginals: ``(end_cov (3, 3), landmark_covs (m, 2, 2))`` held instead of ``cov`` once
+            released; ``None`` while ``cov`` is held.
     """
 
     index: int
@@ -108,6 +111,17 @@ class Submap:
     poses: np.ndarray
     pose_covs: np.ndarray
     aliases: dict[int, int] = field(default_factory=dict)
+    marginals: tuple[np.ndarray, np.ndarray] | None = None
+
+    def released(self) -> Submap:
+        """This submap without its joint covariance (``cov`` ``None``), :attr:`end_cov` and
+        :attr:`landmark_covs` kept: a fused submap's joint covariance lives on in its fusion
+        factor, and only the next submap's matching reads it (:meth:`landmark_block`)."""
+        if self.cov is None:
+            return self
+        landmark_covs = self.landmark_covs
+        landmark_covs.flags.writeable = False
+        return replace(self, cov=None, marginals=(self.end_cov.copy(), landmark_covs))
 
     @property
     def end_pose(self) -> np.ndarray:
@@ -116,7 +130,8 @@ class Submap:
 
     @property
     def end_cov(self) -> np.ndarray:
-        return self.cov[:3, :3]
+        """``(3, 3)`` covariance of the end pose."""
+        return self.cov[:3, :3] if self.cov is not None else self.marginals[0]
 
     @property
     def landmarks(self) -> np.ndarray:
@@ -126,10 +141,18 @@ class Submap:
     @property
     def landmark_covs(self) -> np.ndarray:
         """``(m, 2, 2)`` marginal covariances of the landmarks."""
+        if self.cov is None:
+            return self.marginals[1]
         idx = 3 + 2 * np.arange(len(self.labels))[:, None] + np.arange(2)
         return self.cov[idx[:, :, None], idx[:, None, :]]
 
     def landmark_block(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and joint covariance of ``[end pose; landmarks[rows]]`` (marginalising the rest)."""
+        """Mean and joint covariance of ``[end pose; landmarks[rows]]`` (marginalising the rest).
+
+        Raises:
+            ValueError: the joint covariance was released (:meth:`released`).
+        """
+        if self.cov is None:
+            raise ValueError(f"submap {self.index}: its joint covariance was released")
         idx = np.concatenate([np.arange(3), (3 + 2 * np.asarray(rows)[:, None] + np.arange(2)).reshape(-1)])
         return self.state[idx], self.cov[np.ix_(idx, idx)]
