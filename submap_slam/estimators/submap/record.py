@@ -121,7 +121,7 @@ class Submap:
             return self
         landmark_covs = self.landmark_covs
         landmark_covs.flags.writeable = False
-        return replace(self, cov=None, marginals=(self.end_cov.copy(), landmark_covs))
+        return replace(self, cov=None, marginals=(self.end_cov, landmark_covs))
 
     @property
     def end_pose(self) -> np.ndarray:
@@ -130,8 +130,8 @@ class Submap:
 
     @property
     def end_cov(self) -> np.ndarray:
-        """``(3, 3)`` covariance of the end pose."""
-        return self.cov[:3, :3] if self.cov is not None else self.marginals[0]
+        """``(3, 3)`` covariance of the end pose (a copy: a view would keep the whole ``cov`` alive)."""
+        return self.cov[:3, :3].copy() if self.cov is not None else self.marginals[0].copy()
 
     @property
     def landmarks(self) -> np.ndarray:
