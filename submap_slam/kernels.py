@@ -1,4 +1,5 @@
-"""Compiled (numba) loops of the local EKF step: predict, the batched update and augmentation.
+"""Compiled (numba) loops of the local EKF step: predict, the batched update, augmentation, the
+range-bearing sensor model and nearest neighbour's tables.
 
 At the state sizes of a local submap (d ≲ 250) the arithmetic of a step is a few ten thousand
 flops; as numpy calls it costs ~75 calls of 1–2.5 µs each (``docs/speed-local.md``). Each function
@@ -8,7 +9,10 @@ own landmark's two entries only.
 
 Conventions: ``P`` is the filter's whole covariance buffer ``(D, D)`` (C order, ``D`` its
 capacity) of which the leading ``d × d`` block is the state; ``x`` the mean buffer ``(D,)``.
-Compiled once per machine and cached next to this file (``cache=True``).
+Angles in radians, positions in metres. Compiled on first use for each argument type and cached
+next to this file (``cache=True``): a few seconds once per machine, ~0.25 s to load in a process.
+The functions that replace numpy formulas elementwise (sensor model, residual wrap, Mahalanobis
+table, candidate test) give bitwise the same results; the others reorder sums (last bits).
 """
 
 from __future__ import annotations
