@@ -256,7 +256,8 @@ def measure(spec: dict[str, Any]) -> dict[str, Any]:
                        relocalisations=d.get("relocalisations", 0))
             if dataset.truth is not None and row.get("precision") is not None:
                 closures = loop_closure_scores(loop_closures_from_result(result), result, dataset)
-                row.update(loop_closure_precision=closures.precision, false_loop_closures=closures.false)
+                row.update(loop_closure_precision=closures.precision, false_loop_closures=closures.false,
+                           loop_closure_recall=closures.recall, revisiting_submaps=closures.revisits)
         np.save(spec["poses_out"], result.poses)
     except Exception as exc:  # a failing run is a row of the table
         message = strip_folder(str(exc).splitlines()[0] if str(exc) else "", folder)[:200]
@@ -440,7 +441,7 @@ RUN_COLUMNS = [
     ("title", "dataset", ""), ("method", "method", ""), ("ate", "ATE [m]", ".3f"), ("ratio", "ratio", ".2f"),
     ("to_batch", "to batch [m]", ".3f"), ("ate_reference", "ATE vs GPS [m]", ".2f"),
     ("precision", "precision", ".3f"), ("recall", "recall", ".3f"), ("duplicates_per_true", "dup ÷ true", ".3f"),
-    ("map_per_true", "map ÷ true", ".2f"), ("loop_text", "loops (precision)", ""),
+    ("map_per_true", "map ÷ true", ".2f"), ("loop_text", "loops (precision, recall)", ""),
     ("kidnaps_detected", "false kidnaps", "d"), ("total_time", "time [s]", ".1f"), ("peak_rss_mb", "RSS [MB]", ".0f"),
     ("status_short", "status", ""),
 ]
@@ -460,8 +461,8 @@ def _display(row: dict[str, Any], titles: dict[str, str]) -> dict[str, Any]:
     out = dict(row, title=titles.get(row["dataset"], row["dataset"]))
     out["status_short"] = "ok" if row["status"] == "ok" else row["status"].split(":")[0]
     if row.get("loop_closures") is not None:
-        out["loop_text"] = f"{row['loop_closures']}" + (f" ({row['loop_closure_precision']:.2f})"
-                                                        if _finite(row.get("loop_closure_precision")) else "")
+        scores = [f"{row[k]:.2f}" for k in ("loop_closure_precision", "loop_closure_recall") if _finite(row.get(k))]
+        out["loop_text"] = f"{row['loop_closures']}" + (f" ({', '.join(scores)})" if scores else "")
     return out
 
 
@@ -506,7 +507,8 @@ def write_markdown(path: Path, report: dict[str, Any]) -> None:
         "*precision* / *recall*: local association per detection against the dataset's ids; *dup ÷ true*: "
         "duplicated landmarks ÷ true landmarks seen; *map ÷ true*: map landmarks not born of clutter ÷ true "
         "landmarks seen; *loops*: loop closures accepted (their precision against the truth, where there is "
-        "one); *false kidnaps*: kidnaps detected (no dataset here has one; the EKF has no detector).",
+        "one, and their recall: the submaps that see again at least 3 true landmarks of an older, non-consecutive "
+        "one and got a correct closure, ÷ those submaps); *false kidnaps*: kidnaps detected (no dataset here has one; the EKF has no detector).",
         "",
         "## Random worlds: summary",
         "",

@@ -140,6 +140,20 @@ def test_loop_closure_onto_the_same_landmarks_is_correct_and_onto_twins_is_false
     np.testing.assert_allclose(s.rotation_errors[:3], [0.0, 0.02, 0.0], atol=1e-12)
 
 
+def test_loop_closure_recall_counts_the_revisiting_submaps_given_a_correct_closure() -> None:
+    """Submaps 0 and 2 of the scene both see the two landmarks at x = 8 m (submap 1 only clutter)."""
+    dataset, result, first = corridor_scene()
+    right = LoopClosures(np.array([[0, 2]]), np.array([[10.0, 0.0, 0.0]]), first)
+    shifted = LoopClosures(np.array([[0, 2]]), np.array([[12.0, 0.0, 0.0]]), first)
+    none = LoopClosures(np.zeros((0, 2), int), np.zeros((0, 3)), first)
+    s = loop_closure_scores(right, result, dataset, min_shared=2)
+    assert (s.revisits, s.recognised, s.recall) == (1, 1, 1.0)
+    assert loop_closure_scores(shifted, result, dataset, min_shared=2).recall == 0.0  # a false closure recognises nothing
+    assert loop_closure_scores(none, result, dataset, min_shared=2).recall == 0.0
+    unrevisited = loop_closure_scores(right, result, dataset, min_shared=3)  # two shared landmarks are not three
+    assert unrevisited.revisits == 0 and math.isnan(unrevisited.recall)
+
+
 def test_no_closures_and_bad_inputs() -> None:
     dataset, result, first = corridor_scene()
     empty = loop_closure_scores(LoopClosures(np.zeros((0, 2), int), np.zeros((0, 3)), first), result, dataset)

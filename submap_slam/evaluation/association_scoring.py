@@ -297,6 +297,12 @@ class LoopClosureScores:
         translation_errors: ``(L,)`` m, ``|t|`` of the error pose ``⊖T_true ⊕ T``.
         rotation_errors: ``(L,)`` rad, ``|θ|`` of the same error pose.
         is_correct: ``(L,)`` bool.
+        revisits: submaps that share at least ``min_shared`` true landmarks with an older
+            submap other than the previous one (a place seen again: what loop closing is for).
+        recognised: those of them given at least one correct closure to an older submap.
+        recall: ``recognised / revisits`` (NaN without revisits). Per submap, not per pair:
+            one correct closure ties a revisiting submap to the old map, and the matcher stops
+            at ``loop_closure.max_closures`` of them.
     """
 
     closures: int
@@ -307,13 +313,17 @@ class LoopClosureScores:
     translation_errors: np.ndarray
     rotation_errors: np.ndarray
     is_correct: np.ndarray
+    revisits: int
+    recognised: int
+    recall: float
 
     def as_dict(self) -> dict[str, float]:
-        """The counts and precision (the per-closure arrays left out)."""
-        return {"closures": self.closures, "correct": self.correct, "false": self.false, "precision": self.precision}
+        """The counts, precision and recall (the per-closure arrays left out)."""
+        return {"closures": self.closures, "correct": self.correct, "false": self.false, "precision": self.precision,
+                "revisits": self.revisits, "recognised": self.recognised, "recall": self.recall}
 
 
-def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: Any) -> LoopClosureScores:
+def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: Any, min_shared: int = 3) -> LoopClosureScores:
     """Check each closure against the truth: does it put the same landmarks on each other?
 
     A closure ``(i, j)`` with transform ``T`` (base ``j`` in base ``i``'s frame) claims that a
@@ -336,6 +346,8 @@ def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: A
             ``observation_ids`` are read).
         dataset: the run's :class:`~submap_slam.stream.Dataset`, with ground truth (its steps
             give the detections per step, its truth the poses and landmarks).
+        min_shared: true landmarks two submaps must both have been given detections of for the
+            newer one to count as a revisit (recall); 3, CCDA's smallest clique.
 
     Raises:
         ValueError: the dataset has no truth, the detection counts disagree with ``result``, or
@@ -362,14 +374,14 @@ def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: A
 
     step_of = np.repeat(np.arange(len(per_step)), per_step)  # step of every detection
     seen = (labels >= 0) & (ids != UNKNOWN_ID)
-    ends = np.append(first[1:], len(per_step))  # submap s covers steps first[s] .. ends[s] − 1
     row_of = {int(t): r for r, t in enumerate(np.asarray(truth.landmark_ids).tolist())}
     tree = cKDTree(truth.landmarks) if len(truth.landmarks) else None
     bases = poses[first]
+    submap_of = np.searchsorted(first, step_of, side="right") - 1  # submap of every detection
+    given = [set(ids[seen & (submap_of == s)].tolist()) & row_of.keys() for s in range(len(first))]
     self_match = np.full(len(edges), np.nan)
     for n, ((i, j), T) in enumerate(zip(edges.tolist(), transforms)):
-        in_submap = seen & (step_of >= first[j]) & (step_of < ends[j])
-        rows = np.array([row_of[t] for t in np.unique(ids[in_submap]).tolist() if t in row_of], dtype=np.int64)
+        rows = np.array([row_of[t] for t in sorted(given[j])], dtype=np.int64)
         if len(rows) == 0 or tree is None:
             continue
         q = inverse_transform_points(bases[j], truth.landmarks[rows])
@@ -380,6 +392,8 @@ def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: A
     true_rel = between(bases[edges[:, 0]], bases[edges[:, 1]])
     error = compose(inverse(true_rel), transforms)
     total, correct = len(edges), int(ok.sum())
+    revisiting = {j for j in range(len(first)) if any(len(given[j] & given[i]) >= min_shared for i in range(j - 1))}
+    recognised = revisiting & {j for (_, j), right in zip(edges.tolist(), ok.tolist()) if right}
     return LoopClosureScores(
         closures=total,
         correct=correct,
@@ -389,4 +403,7 @@ def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: A
         translation_errors=np.hypot(error[:, 0], error[:, 1]),
         rotation_errors=np.abs(wrap_angle(error[:, 2])),
         is_correct=ok,
+        revisits=len(revisiting),
+        recognised=len(recognised),
+        recall=len(recognised) / len(revisiting) if revisiting else math.nan,
     )
