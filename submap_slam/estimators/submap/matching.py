@@ -38,8 +38,10 @@ from ...fusion.strategies import FusionStrategy
 from ...geometry import (
     compose,
     compose_jacobians,
+    compose_jacobians_many,
     inverse,
     inverse_jacobian,
+    inverse_jacobians_many,
     point_transform_jacobians,
     rotation,
     transform_points,
@@ -48,6 +50,7 @@ from ...geometry import (
 from .calibration import DisagreementScale
 from .config import SubmapConfig
 from .record import Submap
+from .relative_poses import RelativePoseGraph
 from .relocalisation import UnanchoredPieces
 
 __all__ = ["RegionMap", "SubmapMatcher", "prior_disagreement"]
@@ -84,6 +87,8 @@ class SubmapMatcher:
         ``rel`` ``(3,)``, ``B_j`` in ``B_i``'s frame, its covariance ``cov`` ``(3, 3)`` and ``kind``
         (``"sequential"``: a submap's end pose; ``"loop"``: a loop closure)."""
         self.graph.add_node(0)
+        self.relative_poses = RelativePoseGraph()
+        """The same edges as arrays, for the relative-pose priors (:meth:`relative_priors`)."""
         self.chain = SubmapChain()
         self._submaps_of: dict[int, list[int]] = {}  # known ids: label → the closed submaps holding it, in order
         self.consistency = PairwiseConsistency(float(chi2.ppf(self.lc.pcm_confidence, 3)), self.lc.pcm_window)
@@ -94,7 +99,7 @@ class SubmapMatcher:
         self.agreement_gate = float(chi2.ppf(self.lc.prior_agreement_confidence, 3))
         """The χ²₃ gate of a match's transform against its prior (under the graph's covariance)."""
         self.clique_sizes: list[int] = []
-        self._footprints: list[tuple[np.ndarray, float]] = []  # per submap: landmark centre (base frame), radius
+        self._footprints = np.zeros((0, 4))  # per submap: landmark centre (base frame, 2), radius, landmarks
 
     @property
     def scale(self) -> float:
@@ -133,7 +138,7 @@ class SubmapMatcher:
         lm = submap.landmarks
         centre = lm.mean(axis=0) if len(lm) else np.zeros(2)
         radius = float(np.max(np.hypot(*(lm - centre).T))) if len(lm) else 0.0
-        self._footprints.append((centre, radius))
+        self._footprints = np.vstack([self._footprints, [*centre, radius, len(lm)]])
         if self.known:
             for label in submap.labels.tolist():
                 self.global_of[label] = label
@@ -157,8 +162,13 @@ class SubmapMatcher:
     def add_sequential(self, submap: Submap) -> None:
         """The edge of the new submap's end pose, ``B_j → B_{j+1}``, in the submap graph and the chain."""
         j = submap.index
-        self.graph.add_edge(j, j + 1, rel=submap.end_pose, cov=submap.end_cov, kind="sequential")
+        self._add_edge(j, j + 1, submap.end_pose, submap.end_cov, "sequential")
         self.chain.append(submap.end_pose, submap.end_cov)
+
+    def _add_edge(self, u: int, v: int, rel: np.ndarray, cov: np.ndarray, kind: str) -> None:
+        """An edge ``u < v`` of the submap graph: ``B_v`` in ``B_u``'s frame ``(3,)``, its covariance ``(3, 3)``."""
+        self.graph.add_edge(u, v, rel=rel, cov=cov, kind=kind)
+        self.relative_poses.add_edge(u, v, rel, cov)
 
     def _gid(self, submap: Submap, row: int) -> int:
         return self.global_of[int(submap.labels[row])]
@@ -191,36 +201,20 @@ class SubmapMatcher:
         self.disagreement.add(d2, gate)
 
     # ----------------------------------------------------------------- the submap graph
-    def relative_priors(self, j: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Pose ``(3,)`` of every base in base ``j``'s frame with its covariance ``(3, 3)``, composed
-        along the cheapest path of the submap graph (edge cost: trace of the edge covariance)."""
-        for u, v, data in self.graph.edges(data=True):
-            data.setdefault("weight", float(np.trace(data["cov"])))
-        _, paths = nx.single_source_dijkstra(self.graph, j, weight="weight")
-        priors = {j: (np.zeros(3), np.zeros((3, 3)))}
-        for node in sorted(paths, key=lambda n: len(paths[n])):
-            path = paths[node]
-            if len(path) < 2:
-                continue
-            parent = path[-2]
-            mean, cov = priors[parent]
-            edge = self.graph.edges[parent, node]
-            rel, rel_cov = edge["rel"], edge["cov"]
-            if parent > node:  # stored as the pose of the higher base in the lower one's frame
-                J = inverse_jacobian(rel)
-                rel, rel_cov = inverse(rel), J @ rel_cov @ J.T
-            J_a, J_b = compose_jacobians(mean, rel)
-            priors[node] = (compose(mean, rel), J_a @ cov @ J_a.T + J_b @ rel_cov @ J_b.T)
-        return priors
+    def relative_priors(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose of every base in base ``j``'s frame, composed along the cheapest path of the
+        submap graph (edge cost: trace of the edge covariance): ``means (n, 3)``, ``covs (n, 3, 3)``
+        and ``reached (n,)`` for bases ``0 … n − 1`` (:class:`.relative_poses.RelativePoseGraph`)."""
+        return self.relative_poses.from_base(j)
 
     def chain_base_covariances(self, start: np.ndarray, start_cov: np.ndarray) -> dict[int, np.ndarray]:
         """World covariances ``(3, 3)`` of the bases composed from the start (``(3,)``, ``(3, 3)``)
         along the submap graph: the fallback when the global marginals cannot be computed."""
-        out = {}
-        for i, (rel, rel_cov) in self.relative_priors(0).items():
-            J_a, J_b = compose_jacobians(start, rel)
-            out[i] = J_a @ start_cov @ J_a.T + J_b @ rel_cov @ J_b.T
-        return out
+        means, covs, reached = self.relative_priors(0)
+        nodes = np.flatnonzero(reached)
+        J_a, J_b = compose_jacobians_many(np.tile(np.asarray(start, dtype=float), (len(nodes), 1)), means[nodes])
+        world = J_a @ start_cov @ J_a.transpose(0, 2, 1) + J_b @ covs[nodes] @ J_b.transpose(0, 2, 1)
+        return dict(zip(nodes.tolist(), world))
 
     def loop_edges(self) -> list[tuple[int, int, np.ndarray]]:
         """The accepted loop closures ``(i, j, B_j in B_i's frame (3,))``."""
@@ -233,7 +227,7 @@ class SubmapMatcher:
         return self.loop_edges()
 
     # ----------------------------------------------------------------- loop closures
-    def _candidates(self, submap: Submap, submaps: Sequence[Submap]) -> list[tuple[int, np.ndarray]]:
+    def _candidates(self, submap: Submap) -> list[tuple[int, np.ndarray]]:
         """Older submaps (not the previous one) whose footprints may overlap the new one's within
         the graph's relative-pose covariance times :attr:`prior_scale`, each with the graph's
         covariance ``(3, 3)`` of the new base in its frame, in index order. One with fewer
@@ -242,22 +236,17 @@ class SubmapMatcher:
         j = submap.index
         if j < 2 or len(submap.labels) < self.lc.min_matched:
             return []
-        priors = self.relative_priors(j)
-        centre_j, radius_j = self._footprints[j]
-        out = []
-        for i in range(j - 1):
-            centre_i, radius_i = self._footprints[i]
-            if len(submaps[i].labels) == 0:
-                continue
-            mean, cov = priors[i]  # pose of B_i in B_j's frame
-            J_a, _ = compose_jacobians(mean, np.array([*centre_i, 0.0]))
-            spread = J_a[:2] @ cov @ J_a[:2].T * self.prior_scale
-            sigma = float(np.sqrt(np.linalg.eigvalsh(spread)[-1]))
-            gap = np.hypot(*(transform_points(mean, centre_i) - centre_j)) - radius_i - radius_j
-            if gap <= self.lc.candidate_sigmas * sigma:
-                J = inverse_jacobian(mean)
-                out.append((i, J @ cov @ J.T))  # covariance of B_j in B_i's frame
-        return out
+        means, covs, reached = self.relative_priors(j)  # poses of the bases in B_j's frame
+        old = self._footprints[: j - 1]
+        centres, radii = old[:, :2], old[:, 2]
+        means, covs = means[: j - 1], covs[: j - 1]
+        J_a, _ = compose_jacobians_many(means, np.column_stack([centres, np.zeros(j - 1)]))
+        spread = J_a[:, :2] @ covs @ J_a[:, :2].transpose(0, 2, 1) * self.prior_scale
+        sigma = np.sqrt(np.linalg.eigvalsh(spread)[:, -1])
+        gap = np.hypot(*(transform_points(means, centres) - self._footprints[j, :2]).T) - radii - self._footprints[j, 2]
+        near = np.flatnonzero((old[:, 3] > 0) & reached[: j - 1] & (gap <= self.lc.candidate_sigmas * sigma))
+        J = inverse_jacobians_many(means[near])
+        return list(zip(near.tolist(), J @ covs[near] @ J.transpose(0, 2, 1)))  # covariance of B_j in B_i's frame
 
     def _regions(self, candidates: list[tuple[int, np.ndarray]], submaps: Sequence[Submap]) -> list[list[tuple[int, np.ndarray]]]:
         """Candidates grouped for matching: each on its own, except that consecutive candidates
@@ -334,7 +323,7 @@ class SubmapMatcher:
         j = submap.index
         base_j = self.fusion.base(j)
         used = set(gids[gids >= 0].tolist())
-        runs = self._regions(self._candidates(submap, submaps), submaps)
+        runs = self._regions(self._candidates(submap), submaps)
         accepted = 0
         for n, run in enumerate(runs):
             if self.lc.max_closures is not None and accepted >= self.lc.max_closures:
@@ -369,7 +358,7 @@ class SubmapMatcher:
                     self.counts["relocalisations"] += 1
                 base_j = self.fusion.base(j)
             self.clique_sizes.append(match.clique_size)
-            self.graph.add_edge(i, j, rel=match.transform, cov=match.covariance, kind="loop")
+            self._add_edge(i, j, match.transform, match.covariance, "loop")
             self.fusion.add_loop_closure(i, j, match.transform, match.covariance)
             for a, b in match.pairs.tolist():
                 g = self.canonical(int(old.gids[a]))
@@ -440,7 +429,7 @@ class SubmapMatcher:
                 continue
             transform, cov, _, _ = fit
             self.counts["loop_accepted"] += 1
-            self.graph.add_edge(i, j, rel=transform, cov=cov, kind="loop")
+            self._add_edge(i, j, transform, cov, "loop")
             self.fusion.add_loop_closure(i, j, transform, cov)
 
 
