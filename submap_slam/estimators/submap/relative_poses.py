@@ -35,33 +35,25 @@ class RelativePoseGraph:
 
     def __init__(self) -> None:
         self._index: dict[tuple[int, int], int] = {}
-        self._ends: list[tuple[int, int]] = []
-        self._rel: list[np.ndarray] = []
-        self._cov: list[np.ndarray] = []
-        self._arrays: tuple[np.ndarray, ...] | None = None  # (ends, rel, cov, weight), rebuilt when edges change
+        self._ends = np.zeros((16, 2), dtype=np.int64)  # rows 0 … num_edges − 1 in use (capacity doubles)
+        self._rel = np.zeros((16, 3))
+        self._cov = np.zeros((16, 3, 3))
+        self.num_edges = 0
         self.num_nodes = 1
 
     def add_edge(self, u: int, v: int, rel: np.ndarray, cov: np.ndarray) -> None:
         """Edge between bases ``u < v``: ``rel`` ``(3,)`` is ``B_v`` in ``B_u``'s frame, ``cov`` ``(3, 3)``."""
         if not 0 <= u < v:
             raise ValueError(f"an edge of the submap graph joins bases u < v, got ({u}, {v})")
-        rel, cov = np.array(rel, dtype=float).reshape(3), np.array(cov, dtype=float).reshape(3, 3)
-        n = self._index.setdefault((u, v), len(self._ends))
-        if n == len(self._ends):
-            self._ends.append((u, v))
-            self._rel.append(rel)
-            self._cov.append(cov)
-        else:
-            self._rel[n], self._cov[n] = rel, cov
+        n = self._index.setdefault((u, v), self.num_edges)
+        if n == self.num_edges:
+            if n == len(self._ends):
+                self._ends, self._rel, self._cov = (np.concatenate([a, np.zeros_like(a)]) for a in (self._ends, self._rel, self._cov))
+            self.num_edges += 1
+        self._ends[n] = u, v
+        self._rel[n] = np.reshape(rel, 3)
+        self._cov[n] = np.reshape(cov, (3, 3))
         self.num_nodes = max(self.num_nodes, v + 1)
-        self._arrays = None
-
-    def _edge_arrays(self) -> tuple[np.ndarray, ...]:
-        if self._arrays is None:
-            ends = np.array(self._ends, dtype=np.int64).reshape(-1, 2)
-            cov = np.array(self._cov).reshape(-1, 3, 3)
-            self._arrays = (ends, np.array(self._rel).reshape(-1, 3), cov, np.trace(cov, axis1=1, axis2=2))
-        return self._arrays
 
     def from_base(self, root: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every base's pose in base ``root``'s frame, composed along the cheapest path.
@@ -74,12 +66,13 @@ class RelativePoseGraph:
         n = self.num_nodes
         if not 0 <= root < n:
             raise ValueError(f"base {root} is not in the submap graph (bases 0..{n - 1})")
-        ends, rel, cov, weight = self._edge_arrays()
+        m = self.num_edges
+        ends, rel, cov = self._ends[:m], self._rel[:m], self._cov[:m]
         means, covs, reached = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros(n, dtype=bool)
         reached[root] = True
         if len(ends) == 0:
             return means, covs, reached
-        adjacency = csr_matrix((weight, (ends[:, 0], ends[:, 1])), shape=(n, n))
+        adjacency = csr_matrix((np.trace(cov, axis1=1, axis2=2), (ends[:, 0], ends[:, 1])), shape=(n, n))
         _, predecessor = dijkstra(adjacency, directed=False, indices=root, return_predecessors=True)
         nodes = np.flatnonzero(predecessor >= 0)
         parent = predecessor[nodes].astype(np.int64)
