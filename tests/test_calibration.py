@@ -34,6 +34,21 @@ def test_the_truncated_fit_recovers_the_scale_of_gated_samples(scale, dof):
         assert np.mean(kept) / dof < 0.4 * scale  # what an untruncated estimate would say
 
 
+@pytest.mark.parametrize("dof", [2, 3])
+def test_the_fit_maximises_the_per_sample_truncated_likelihood_under_varied_gates(dof):
+    """The fit works from sufficient statistics and the distinct gates; its answer is the
+    maximum of the likelihood written sample by sample (scipy.stats), found on a fine grid."""
+    rng = np.random.default_rng(40 + dof)
+    gates = rng.choice(chi2.ppf(0.999, dof) * np.array([0.5, 1.0, 1.7, 3.0]), 600)
+    d2 = 1.8 * rng.chisquare(dof, 600)
+    kept = d2 <= gates
+    d2, gates = d2[kept], gates[kept]
+    grid = np.exp(np.linspace(np.log(0.5), np.log(6.0), 4001))
+    log_likelihood = [np.sum(chi2.logpdf(d2 / s, dof) - np.log(s) - chi2.logcdf(gates / s, dof)) for s in grid]
+    best = grid[int(np.argmax(log_likelihood))]
+    assert fit_truncated_scale(d2, gates, dof) == pytest.approx(best, rel=1e-3)
+
+
 def test_the_scale_is_one_until_enough_pairs_and_follows_the_gates_in_force():
     rng = np.random.default_rng(5)
     scale = DisagreementScale(min_pairs=20)

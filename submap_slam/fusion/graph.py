@@ -47,6 +47,7 @@ class IncrementalGraph:
         self.warnings: list[str] = []
         self._relinearize = (relinearize_threshold, relinearize_skip)
         self._rebuild = False  # feed iSAM2 the whole graph at the next update (see reset_estimate)
+        self._read: dict[int, object] = {}  # variables read from iSAM2 since its last update (pose / point)
         if solver == "isam2":
             self.isam = self._new_isam2("cholesky")
 
@@ -67,7 +68,9 @@ class IncrementalGraph:
             return self._estimate.atPose2(key)
         if self._new_values.exists(key):
             return self._new_values.atPose2(key)
-        return self.isam.calculateEstimatePose2(key)
+        if key not in self._read:  # a back-substitution through the Bayes tree: once per key and update
+            self._read[key] = self.isam.calculateEstimatePose2(key)
+        return self._read[key]
 
     def point(self, key: int) -> np.ndarray:
         """``(2,)`` the current estimate of point variable ``key`` (see :meth:`pose`)."""
@@ -75,7 +78,9 @@ class IncrementalGraph:
             return np.asarray(self._estimate.atPoint2(key))
         if self._new_values.exists(key):
             return np.asarray(self._new_values.atPoint2(key))
-        return np.asarray(self.isam.calculateEstimatePoint2(key))
+        if key not in self._read:
+            self._read[key] = np.asarray(self.isam.calculateEstimatePoint2(key))
+        return self._read[key].copy()
 
     def _new_isam2(self, factorization: str) -> gtsam.ISAM2:
         isam = gtsam.ISAM2(isam2_params(factorization, *self._relinearize))
@@ -123,6 +128,7 @@ class IncrementalGraph:
                 self._rebuild_with_qr(e)
             self._rebuild = False
             self._estimate = None  # read from iSAM2 when asked
+            self._read = {}
         elif self.solver == "gauss_newton":
             self._estimate = self._gauss_newton_step()
         else:

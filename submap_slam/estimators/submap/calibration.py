@@ -73,14 +73,26 @@ class DisagreementScale:
 def fit_truncated_scale(d2: np.ndarray, gates: np.ndarray, dof: int = 2) -> float:
     """Maximum-likelihood ``s`` for samples ``d2 (n,)`` of ``s·χ²_dof`` each seen only below its
     ``gates (n,)``; for ``dof = 2`` (an exponential of mean ``2s``)
-    ``−log L = Σ log(2s) + d²/(2s) + log(1 − exp(−g/(2s)))``."""
+    ``−log L = Σ log(2s) + d²/(2s) + log(1 − exp(−g/(2s)))``.
+
+    The likelihood is evaluated from sufficient statistics (``n``, ``Σ d²``, ``Σ log d²`` and the
+    distinct gates with their counts), so each of the 1-D search's evaluations costs the number
+    of distinct gates, not of samples (one gate for the loop-closure prior's fit)."""
+    d2 = np.asarray(d2, dtype=float)
+    n, total = len(d2), float(d2.sum())
+    gate_values, gate_counts = np.unique(np.asarray(gates, dtype=float), return_counts=True)
+    if dof != 2:  # χ²_k's log density and log cdf from scipy.special (scipy.stats' overhead dominated)
+        k = dof / 2
+        log_sum = float(np.sum(xlogy(k - 1, d2)))  # Σ (k − 1) log d²
+        constant = n * (k * math.log(2) + gammaln(k))
+
     def negative_log_likelihood(log_s: float) -> float:
-        if dof != 2:  # χ²_k's log density and log cdf from scipy.special (scipy.stats' overhead dominated)
-            k, scale = dof / 2, math.exp(log_s)
-            log_pdf = xlogy(k - 1, d2 / scale) - d2 / (2 * scale) - k * math.log(2) - gammaln(k)
-            return float(-np.sum(log_pdf - log_s - np.log(gammainc(k, gates / (2 * scale)))))
-        mean = 2.0 * math.exp(log_s)
-        return float(np.sum(math.log(mean) + d2 / mean + np.log(-np.expm1(-gates / mean))))
+        scale = math.exp(log_s)
+        if dof != 2:  # Σ −[(k − 1) log(d²/s) − d²/(2s) − k log 2 − log Γ(k) − log s − log P(k, g/(2s))]
+            log_pdf = log_sum - n * (k - 1) * log_s - total / (2 * scale) - constant
+            return float(-(log_pdf - n * log_s - gate_counts @ np.log(gammainc(k, gate_values / (2 * scale)))))
+        mean = 2.0 * scale
+        return float(n * math.log(mean) + total / mean + gate_counts @ np.log(-np.expm1(-gate_values / mean)))
 
     result = minimize_scalar(negative_log_likelihood, bounds=_LOG_SCALE_BOUNDS, method="bounded",
                              options={"xatol": 1e-4})
