@@ -196,16 +196,24 @@ class IncrementalGraph:
         ``(a, b)`` at the current estimate, of any two variables (not only of one factor's);
         ``None``, with a warning recorded, when the graph is too ill-conditioned to factorise.
 
-        The pairs are grouped into the connected sets of variables they form; a set of at most
-        :data:`MAX_JOINT_KEYS` variables is one GTSAM ``jointMarginalCovariance`` (one
-        elimination with those variables last, then a dense inverse), a larger one is asked pair
-        by pair (I-SLSJF 8240, 634 landmarks, 12,498 pairs: 23 s pair by pair, 1.4 s as one set)."""
+        The pairs are grouped into the connected sets of variables they form, and the sets packed
+        together (smallest first) up to :data:`MAX_JOINT_KEYS` variables; each pack is one GTSAM
+        ``jointMarginalCovariance`` (one elimination with those variables last, then a dense
+        inverse: a call costs about as much for 2 variables as for 20), and a connected set larger
+        than the limit is asked pair by pair (I-SLSJF 8240, 634 landmarks, 12,498 pairs: 23 s pair
+        by pair, 1.4 s as one set; a 17,500-step world without ids, 11 pairs in 5 sets: 7.7 s a
+        set at a time, 1.8 s packed)."""
         if not key_pairs:
             return np.zeros((0, 0, 0))
         links = nx.Graph()
         links.add_edges_from(key_pairs)
-        groups = [(sorted(component), []) for component in nx.connected_components(links)]
-        group_of = {key: g for g, (keys, _) in enumerate(groups) for key in keys}
+        groups: list[tuple[list[int], list[int]]] = []  # (keys, pairs): whole components, packed up to MAX_JOINT_KEYS
+        group_of: dict[int, int] = {}
+        for component in sorted((sorted(c) for c in nx.connected_components(links)), key=len):
+            if not groups or len(groups[-1][0]) + len(component) > MAX_JOINT_KEYS:
+                groups.append(([], []))
+            groups[-1][0].extend(component)
+            group_of.update((key, len(groups) - 1) for key in component)
         for n, (a, _) in enumerate(key_pairs):
             groups[group_of[a]][1].append(n)
         blocks: list[np.ndarray | None] = [None] * len(key_pairs)
