@@ -98,7 +98,7 @@ class Method:
         landmark ids (no choice), ``None`` for dead reckoning."""
         if self.method == "odometry":
             return None
-        node = self.config.get("local", {}) if self.method == "submap" else self.config
+        node = self.config.get("local", {}) if self.method in ("submap", "dc") else self.config  # both build local EKF maps
         return node.get("association", {}).get("mode", "known")
 
 
