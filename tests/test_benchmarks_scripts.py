@@ -262,6 +262,16 @@ def test_no_script_imports_another():
         assert not imported & set(SCRIPTS), (path.name, imported & set(SCRIPTS))
 
 
+def test_datasets_labels_each_run_with_the_association_it_uses(modules):
+    """``submap`` and ``dc`` take the mode from their local filters' config, the EKF from its own;
+    the raw Victoria Park entry runs them all without ids."""
+    datasets = modules["datasets"]
+    vp = next(entry for entry in datasets.ENTRIES if entry.key == "vp")
+    labels = {method.method: method.association for method in vp.methods}
+    assert labels == {"odometry": None, "ekf": "nn", "submap": "nn", "dc": "nn", "fastslam2": "nn"}
+    assert datasets.DC.association == "known"
+
+
 def test_datasets_results_name_paths_relative_to_the_data_folder(modules):
     from submap_slam.datasets import data_dir
 
