@@ -378,7 +378,10 @@ def loop_closure_scores(closures: LoopClosures, result: _LabelledRun, dataset: A
     tree = cKDTree(truth.landmarks) if len(truth.landmarks) else None
     bases = poses[first]
     submap_of = np.searchsorted(first, step_of, side="right") - 1  # submap of every detection
-    given = [set(ids[seen & (submap_of == s)].tolist()) & row_of.keys() for s in range(len(first))]
+    given: list[set[int]] = [set() for _ in range(len(first))]  # true landmarks each submap was given detections of
+    for s, t in np.unique(np.stack([submap_of[seen], ids[seen]]), axis=1).T.tolist():  # one pass, not one per submap
+        if t in row_of:
+            given[s].add(t)
     self_match = np.full(len(edges), np.nan)
     for n, ((i, j), T) in enumerate(zip(edges.tolist(), transforms)):
         rows = np.array([row_of[t] for t in sorted(given[j])], dtype=np.int64)
